@@ -1,0 +1,220 @@
+"""The whole bake, as one call a pipeline makes: mesh in, texture sequence and report out."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import warp as wp
+
+from flowtex.baker import Baker
+from flowtex.errors import FlowtexError
+from flowtex.images import ImageWriter, write_atomically
+from flowtex.mesh_io import MeshData, load_mesh
+from flowtex.particles import seed_particles
+from flowtex.scene import Scene
+from flowtex.simulation import Simulation
+from flowtex.surface import Surface
+from flowtex.texels import build_texel_map
+
+ProgressCallback = Callable[[int, int], None]
+"""Called as ``progress(frames_done, frames_total)`` after each frame."""
+
+
+@dataclass
+class BakeResult:
+    """What a bake wrote.
+
+    Attributes:
+        out_dir: The output folder.
+        files: Every image written, in order.
+        report: The report's content (also written to ``out_dir/report.json``).
+    """
+
+    out_dir: Path
+    files: list[Path]
+    report: dict = field(repr=False)
+
+    @property
+    def report_path(self) -> Path:
+        return self.out_dir / "report.json"
+
+
+class _Phases:
+    """Wall time per phase of the bake [s]."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+
+    @contextmanager
+    def __call__(self, name: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
+
+
+def bake(
+    mesh: str | os.PathLike | MeshData,
+    scene: Scene | None = None,
+    *,
+    out_dir: str | os.PathLike = "flowtex_out",
+    device: str | None = None,
+    progress: ProgressCallback | None = None,
+    notes: Callable[[str], None] | None = None,
+) -> BakeResult:
+    """Simulates the scene's fluids on ``mesh`` and writes its maps for every frame.
+
+    Frame 1 shows the fluid where it starts; frame n shows it (n - 1) / fps seconds later.
+    Images are named ``<map>.<frame:04d>.png``; ``report.json`` holds timings, step statistics,
+    the passes that ran and error indicators. A failure or Ctrl-C keeps every finished frame
+    and writes a report saying where the bake stopped, then re-raises.
+
+    Args:
+        mesh: A mesh file or an already loaded mesh.
+        scene: What to simulate; the default scene when None.
+        out_dir: Output folder, created if needed.
+        device: Warp device ("cpu", "cuda", "cuda:0"); CUDA when present, else the CPU.
+        progress: Called after each frame.
+        notes: Called with each note about the input (an automatic unwrap, say).
+
+    Raises:
+        FlowtexError: Bad input, or a simulation that cannot continue; the message says why.
+    """
+    scene = scene if scene is not None else Scene()
+    scene.validate()
+    out_dir = Path(out_dir)
+    _prepare_folder(out_dir)
+    phases = _Phases()
+    wp.init()
+    device = wp.get_device(device if device is not None else ("cuda" if wp.is_cuda_available() else "cpu"))
+    report: dict = {"flowtex": _version(), "device": device.alias, "status": "running"}
+    writer: ImageWriter | None = None
+    frames_done = 0
+    try:
+        with phases("load"):
+            if not isinstance(mesh, MeshData):
+                mesh = load_mesh(mesh)
+        for note in mesh.notes:
+            if notes:
+                notes(note)
+        with wp.ScopedDevice(device):
+            with phases("surface"):
+                surface = Surface.from_mesh(mesh, device=device)
+            with phases("seed"):
+                particles, state = seed_particles(surface, scene)
+            with phases("texel_map"):
+                texel_map = build_texel_map(mesh.face_uvs, scene.resolution, device=device)
+            with phases("setup"):
+                simulation = Simulation(surface, particles, state, scene)
+                baker = Baker(surface, particles, texel_map, scene, mesh)
+            report.update(_describe(mesh, surface, particles, scene, simulation, baker))
+            writer = ImageWriter(out_dir)
+            for frame in range(1, scene.frames + 1):
+                if frame > 1:
+                    with phases("simulate"):
+                        simulation.advance_frame(frame)
+                with phases("bake"):
+                    maps = baker.bake(simulation.state)
+                with phases("write"):
+                    for stem, image in maps.items():
+                        writer.submit(f"{stem}.{frame:04d}.png", image)
+                frames_done = frame
+                if progress:
+                    progress(frame, scene.frames)
+            with phases("write"):
+                writer.close()
+        report["status"] = "finished"
+    except BaseException as error:
+        report["status"] = "interrupted" if isinstance(error, KeyboardInterrupt) else "failed"
+        report["error"] = str(error) or type(error).__name__
+        if writer is not None:
+            try:
+                writer.close()
+            except Exception as write_error:  # the first failure is the one to report
+                report.setdefault("write_error", str(write_error))
+        raise
+    finally:
+        report["frames_written"] = frames_done
+        report["files"] = [p.name for p in (writer.written if writer else [])]
+        report["timings_s"] = {k: round(v, 4) for k, v in phases.seconds.items()}
+        report["timings_s"]["total"] = round(sum(phases.seconds.values()), 4)
+        if "simulation" in locals() and report.get("particles"):
+            report.update(_measurements(simulation))
+        _write_report(out_dir, report)
+    return BakeResult(out_dir=out_dir, files=list(writer.written), report=report)
+
+
+def _prepare_folder(out_dir: Path) -> None:
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        probe = out_dir / ".flowtex-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as error:
+        raise FlowtexError(f"{out_dir}: cannot write to the output folder ({error.strerror}); choose another with --out") from None
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("flowtex")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def _describe(mesh, surface, particles, scene, simulation, baker) -> dict:
+    fluid = particles.host_fluid
+    return {
+        "mesh": {"source": str(mesh.source), "parts": list(mesh.part_names), "uvs_generated": mesh.uvs_generated,
+                 "notes": list(mesh.notes), **surface.stats.__dict__},
+        "scene": {"frames": scene.frames, "fps": scene.fps, "resolution": scene.resolution, "maps": list(scene.maps),
+                  "seed": scene.seed, "solver": scene.solver, "gravity": list(scene.gravity),
+                  "rotation": scene.rotation.__dict__ if scene.rotation else None,
+                  "obstacles": len(scene.obstacles), "meters_per_unit": particles.meters_per_unit},
+        "particles": {
+            "count": particles.particle_count,
+            "spacing": particles.spacing,
+            "smoothing_length": particles.smoothing_length,
+            "fluids": [
+                {"name": f.name, "count": int(fluid["count"][i]), "mass": float(fluid["mass"][i]),
+                 "rest_density": float(fluid["rest_density"][i]), "stiffness_k": float(fluid["stiffness"][i]),
+                 "sound_speed": float(np.sqrt(fluid["stiffness"][i])), "viscosity": float(fluid["viscosity"][i]),
+                 "drag": float(fluid["drag"][i])}
+                for i, f in enumerate(scene.fluids)
+            ],
+        },
+        "passes": simulation.passes + ["bake:" + name for name in baker.passes],
+        "texels_covered": baker.texel_count,
+    }
+
+
+def _measurements(simulation: Simulation) -> dict:
+    stats = simulation.stats
+    steps = stats.as_dict()
+    steps["dt_mean"] = simulation.time / stats.steps if stats.steps else None
+    steps["neighbor_list_builds"] = simulation.solver.list_builds
+    steps["simulated_time_s"] = simulation.time
+    return {
+        "steps": steps,
+        "errors": {
+            "density_compression_mean": stats.density_error_mean,
+            "density_compression_max": stats.density_error_max,
+            "particles_lost": stats.lost_particles,
+            "cfl_max": stats.cfl_max,
+            "neighbor_overflow": int(simulation.solver.neighbor_overflow.numpy()[0]),
+        },
+    }
+
+
+def _write_report(out_dir: Path, report: dict) -> None:
+    text = json.dumps(report, indent=2, default=str)
+    write_atomically(out_dir / "report.json", lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))

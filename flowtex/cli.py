@@ -1,0 +1,159 @@
+"""The ``flowtex`` command: a thin wrapper over :func:`flowtex.bake`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from pathlib import Path
+
+from flowtex.errors import FlowtexError
+from flowtex.scene import MAP_NAMES, Fluid, Scene, load_scene
+
+EXIT_BAD_INPUT = 2
+
+
+def _fluids(text: str) -> list[Fluid]:
+    """``--fluids 3`` or ``--fluids red,#2050ff``: a count, or one colour per fluid."""
+    if text.isdigit():
+        count = int(text)
+        if count < 1:
+            raise argparse.ArgumentTypeError("at least one fluid")
+        return [Fluid(name=f"fluid{i + 1}") for i in range(count)]
+    fluids = []
+    for i, name in enumerate(text.split(",")):
+        fluids.append(Fluid(name=f"fluid{i + 1}", color=_color(name.strip())))
+    return fluids
+
+
+def _color(text: str) -> tuple[float, float, float]:
+    from PIL import ImageColor
+
+    try:
+        rgb = ImageColor.getrgb(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a colour (use a name like red or a hex like #2050ff)") from None
+    return tuple(c / 255.0 for c in rgb[:3])
+
+
+def _vector(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"'{text}' is not three comma-separated numbers, like 0,-9.81,0")
+    return values
+
+
+def _maps(text: str) -> tuple[str, ...]:
+    names = tuple(MAP_NAMES) if text == "all" else tuple(n.strip() for n in text.split(","))
+    for name in names:
+        if name not in MAP_NAMES:
+            raise argparse.ArgumentTypeError(f"unknown map '{name}'; choose from {', '.join(MAP_NAMES)} or all")
+    return names
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a positive whole number")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="flowtex", description="Fluids flowing over a mesh, baked into UV textures.")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    commands = parser.add_subparsers(dest="command", required=True)
+    bake = commands.add_parser("bake", help="simulate and bake a texture sequence",
+                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    bake.add_argument("mesh", type=Path, help="OBJ, PLY, OFF, STL, GLB or GLTF file")
+    bake.add_argument("-o", "--out", type=Path, default=None, help="output folder (default: <mesh name>_flowtex)")
+    bake.add_argument("--scene", type=Path, help="scene file (TOML); options given here override it")
+    bake.add_argument("-r", "--resolution", type=_positive_int, help="texture size in texels (default 1024)")
+    bake.add_argument("-n", "--frames", type=_positive_int, help="frames to write (default 48)")
+    bake.add_argument("--fps", type=float, help="frames per second (default 24)")
+    bake.add_argument("-p", "--particles", type=_positive_int, help="particle count over all fluids (default 3000)")
+    bake.add_argument("--fluids", type=_fluids, help="fluid count, or colours: 2 or red,#2050ff (default 1)")
+    bake.add_argument("--viscosity", type=float, help="kinematic viscosity of every fluid [m^2/s] (default 0)")
+    bake.add_argument("--gravity", type=_vector, help="gravity in world space [m/s^2] (default 0,-9.81,0)")
+    bake.add_argument("--meters-per-unit", type=float, help="mesh scale; by default the mesh is 1 m across")
+    bake.add_argument("--maps", type=_maps, help=f"maps to write: {','.join(MAP_NAMES)} or all (default color,stain,wetness)")
+    bake.add_argument("--seed", type=int, help="seed of the particle placement (default 0)")
+    bake.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present, else cpu)")
+    bake.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    bake.add_argument("--debug", action="store_true", help="show tracebacks")
+    return parser
+
+
+def scene_from_args(args: argparse.Namespace) -> Scene:
+    scene = load_scene(args.scene) if args.scene else Scene()
+    overrides = {"resolution": args.resolution, "frames": args.frames, "fps": args.fps,
+                 "particle_count": args.particles, "gravity": args.gravity, "maps": args.maps,
+                 "seed": args.seed, "meters_per_unit": args.meters_per_unit}
+    for key, value in overrides.items():
+        if value is not None:
+            setattr(scene, key, value)
+    if args.fluids is not None:
+        scene.fluids = args.fluids
+    if args.viscosity is not None:
+        for fluid in scene.fluids:
+            fluid.viscosity = args.viscosity
+    return scene
+
+
+def run_bake(args: argparse.Namespace) -> int:
+    from flowtex.bake import bake
+
+    scene = scene_from_args(args)
+    out = args.out if args.out is not None else Path(f"{args.mesh.stem}_flowtex")
+    say = (lambda text: None) if args.quiet else (lambda text: print(text, file=sys.stderr))
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=scene.frames, unit="frame", desc="baking", file=sys.stderr, dynamic_ncols=True)
+
+    def progress(done: int, total: int) -> None:
+        if bar is not None:
+            bar.update(done - bar.n)
+
+    try:
+        result = bake(args.mesh, scene, out_dir=out, device=args.device, progress=progress,
+                      notes=lambda note: say(f"note: {note}"))
+    finally:
+        if bar is not None:
+            bar.close()
+    report = result.report
+    errors = report["errors"]
+    say(f"wrote {len(result.files)} images ({', '.join(scene.maps)}) x {report['frames_written']} frames "
+        f"at {scene.resolution}x{scene.resolution} to {out}/, and report.json")
+    say(f"{report['particles']['count']} particles, {report['steps']['steps']} steps, "
+        f"{report['timings_s']['total']:.1f} s on {report['device']}; density compression max "
+        f"{100 * errors['density_compression_max']:.1f}%, CFL max {errors['cfl_max']:.2f}, "
+        f"particles lost {errors['particles_lost']}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "bake":
+            return run_bake(args)
+    except FlowtexError as error:
+        if args.debug:
+            traceback.print_exc()
+        print(f"flowtex: error: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("flowtex: interrupted; finished frames and report.json are kept", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

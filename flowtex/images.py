@@ -1,0 +1,85 @@
+"""Colour conversions and image files: every file is written under a temporary name and renamed.
+
+PNG encoding runs in a small thread pool while the next frame simulates (zlib releases the
+interpreter lock), so writing images overlaps the simulation.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+# zlib level 1 encodes several times faster than Pillow's default 6, for files about a fifth larger.
+PNG_COMPRESS_LEVEL = 1
+
+
+def srgb_to_linear(c) -> np.ndarray:
+    c = np.asarray(c, dtype=np.float32)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb(c: np.ndarray) -> np.ndarray:
+    c = np.clip(c, 0.0, 1.0)
+    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1.0 / 2.4) - 0.055)
+
+
+def to_8bit(values: np.ndarray) -> np.ndarray:
+    return (np.clip(values, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
+def write_atomically(path: Path, write) -> None:
+    """Calls ``write(temporary_path)``, then renames the result to ``path``; a failure leaves
+    ``path`` as it was."""
+    path = Path(path)
+    fd, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    os.close(fd)
+    try:
+        write(temporary)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def write_png(path: Path, image: np.ndarray) -> None:
+    """Writes an 8-bit (H, W), (H, W, 3) or (H, W, 4) array as PNG, atomically."""
+    write_atomically(path, lambda tmp: Image.fromarray(image).save(tmp, format="PNG", compress_level=PNG_COMPRESS_LEVEL))
+
+
+class ImageWriter:
+    """Writes images in background threads; ``close`` waits and re-raises the first failure."""
+
+    def __init__(self, folder: Path, workers: int = 2):
+        self.folder = Path(folder)
+        self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="flowtex-png")
+        self.pending: list[tuple[Path, Future]] = []
+        self.written: list[Path] = []
+
+    def submit(self, name: str, image: np.ndarray) -> None:
+        path = self.folder / name
+        self.pending.append((path, self.pool.submit(write_png, path, image)))
+        self._collect(block=False)
+
+    def _collect(self, block: bool) -> None:
+        still = []
+        for path, future in self.pending:
+            if block or future.done():
+                future.result()
+                self.written.append(path)
+            else:
+                still.append((path, future))
+        self.pending = still
+
+    def close(self) -> None:
+        """Waits for every image; raises the first error after the rest have finished."""
+        try:
+            self._collect(block=True)
+        finally:
+            for _, future in self.pending:
+                future.cancel()
+            self.pool.shutdown(wait=True)

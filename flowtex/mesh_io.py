@@ -1,0 +1,447 @@
+"""Read a mesh file into welded triangles with per-corner UVs, parts and materials.
+
+This is the first stage of the data path: ``load_mesh`` turns an OBJ (with its MTL and textures), PLY,
+OFF, STL, GLB or GLTF file into a :class:`MeshData`, which ``Surface.from_mesh`` builds on.
+
+Geometry. Files are read with ``trimesh.load_scene(..., process=False)`` so that trimesh neither merges
+nor drops anything; a scene is flattened by applying each geometry node's world transform, and every
+geometry node becomes one part. trimesh triangulates quads and n-gons on load. Vertices are then welded
+by position alone (within ``WELD_TOLERANCE`` of the bounding-box diagonal), across UV and normal seams,
+so that faces sharing an edge on the surface share its two points. Zero-area faces are kept: dropping
+them would renumber faces, and the code downstream handles them.
+
+UV policy. ``face_uvs`` is the bake target, so each surface point needs a texel of its own:
+
+- The file's UVs are used as they are when every corner lies in [0, 1] give or take ``UV_TOLERANCE``
+  (0.06). Real assets overshoot slightly (spot's UVs run from -0.052 to 1.0007), and clamping them
+  would distort their charts.
+- Otherwise, that is when the file has no UVs, some parts lack them, or they run well outside
+  [0, 1] and so tile the texture (BoxTextured.glb's run to 6), a fresh atlas is computed with
+  :func:`unwrap_uvs` over the whole mesh, ``uvs_generated`` is set and a note says why. The file's
+  UVs are kept in ``source_face_uvs`` so the asset's own texture can still be sampled.
+- Overlapping or mirrored islands inside [0, 1] are not detected; such a layout is used as given.
+
+UVs follow the OBJ convention, v = 0 at the bottom row of the image; trimesh converts glTF's
+top-down v to it on load.
+"""
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import PIL.Image
+import scipy.sparse
+import scipy.sparse.csgraph
+import scipy.spatial
+import trimesh
+import xatlas
+from trimesh.visual.material import PBRMaterial, SimpleMaterial, color_image
+
+from flowtex.errors import FlowtexError
+
+MESH_FORMATS = {".obj": "OBJ", ".ply": "PLY", ".off": "OFF", ".stl": "STL", ".glb": "GLB", ".gltf": "GLTF"}
+"""File extensions load_mesh reads, with the format name used in messages."""
+
+WELD_TOLERANCE = 1e-6
+"""Points closer than this fraction of the bounding-box diagonal are merged into one."""
+
+UV_TOLERANCE = 0.06
+"""How far outside [0, 1] a file's UV corner may lie and still be baked into as it is."""
+
+ATLAS_PADDING_TEXELS = 2
+"""Gap xatlas leaves around each chart, in texels of the atlas it sizes for itself (a few hundred to
+about 1300 texels across for the test meshes), on top of the one texel its bilinear option keeps."""
+
+
+@dataclass(frozen=True)
+class Material:
+    """The colour a part of the mesh carries before any fluid reaches it.
+
+    Attributes:
+        name: The material's name in the file, or ``"default"`` where the file gives none.
+        base_color: RGBA in [0, 1] as the file states it (glTF baseColorFactor, MTL Kd);
+            (1, 1, 1, 1) when the file states none. It multiplies ``base_texture``.
+        base_texture: The asset's colour texture (glTF baseColorTexture, MTL map_Kd) in mode RGB,
+            or RGBA where it has transparency; None when the material has no texture.
+    """
+
+    name: str
+    base_color: tuple[float, float, float, float]
+    base_texture: PIL.Image.Image | None
+
+
+DEFAULT_MATERIAL = Material(name="default", base_color=(1.0, 1.0, 1.0, 1.0), base_texture=None)
+"""The material of a part whose file gives none, such as a PLY or an OBJ without an MTL."""
+
+
+@dataclass(frozen=True)
+class MeshData:
+    """A triangle mesh as read from one file, welded, with the UVs to bake into.
+
+    Attributes:
+        points: Vertex positions, shape (V, 3), float64, in the file's units with node transforms
+            applied. Coincident positions are merged even across UV and normal seams, so faces that
+            share an edge on the surface share its points; vertices no face uses are dropped, and the
+            rest keep the file's order.
+        faces: Triangles, shape (F, 3), int32, indices into ``points``. Quads and n-gons come
+            triangulated; zero-area triangles are kept.
+        face_uvs: UV of each face corner to bake into, shape (F, 3, 2), float64: the file's UVs, or
+            an xatlas atlas in [0, 1] when ``uvs_generated``.
+        source_face_uvs: The file's own UV of each face corner, shape (F, 3, 2), float64, for
+            sampling the materials' base textures; NaN on faces of parts without UVs; None when no
+            part has UVs.
+        face_part: Part of each face, shape (F,), int32, index into ``part_names``.
+        part_names: One name per geometry node of the file (one in all for a single mesh).
+        face_material: Material of each face, shape (F,), int32, index into ``materials``.
+        materials: The distinct materials of the file's parts.
+        uvs_generated: Whether ``face_uvs`` is a fresh xatlas atlas rather than the file's UVs.
+        notes: Sentences for the user about what loading changed or could not use.
+        source: The file the mesh was read from.
+    """
+
+    points: np.ndarray
+    faces: np.ndarray
+    face_uvs: np.ndarray
+    source_face_uvs: np.ndarray | None
+    face_part: np.ndarray
+    part_names: tuple[str, ...]
+    face_material: np.ndarray
+    materials: tuple[Material, ...]
+    uvs_generated: bool
+    notes: tuple[str, ...]
+    source: Path
+
+
+class _Part(NamedTuple):
+    """One geometry node of the file, already in world space."""
+
+    name: str
+    vertices: np.ndarray  # (n, 3) float64
+    faces: np.ndarray  # (m, 3) int64 into vertices
+    corner_uvs: np.ndarray | None  # (m, 3, 2) float64
+    material: trimesh.visual.material.Material | None
+    has_colors: bool
+
+
+def load_mesh(path: str | os.PathLike) -> MeshData:
+    """Read a mesh file, weld its vertices and choose the UVs to bake into.
+
+    Args:
+        path: An OBJ, PLY, OFF, STL, GLB or GLTF file. An OBJ's MTL and textures, and a GLTF's
+            buffers and images, are looked up beside it.
+
+    Returns:
+        The welded mesh; see the module docstring for how its UVs are chosen.
+
+    Raises:
+        FlowtexError: The file is missing, empty, of an unknown format, unreadable, has no faces,
+            or has vertices with NaN or infinite coordinates.
+    """
+    path = Path(path)
+    scene = _read_scene(path)
+    parts = _flatten(scene, path)
+    notes = []
+
+    vertex_offsets = np.cumsum([0] + [len(part.vertices) for part in parts])
+    vertices = np.concatenate([part.vertices for part in parts])
+    corner_vertices = np.concatenate([part.faces + offset for part, offset in zip(parts, vertex_offsets)])
+    nonfinite = ~np.isfinite(vertices[np.unique(corner_vertices)]).all(axis=1)
+    if nonfinite.any():
+        raise FlowtexError(
+            f"{path}: {nonfinite.sum()} vertices have NaN or infinite coordinates; "
+            "fix or remove them and re-export the mesh"
+        )
+    points, faces = _weld(vertices, corner_vertices)
+
+    part_face_counts = [len(part.faces) for part in parts]
+    face_part = np.repeat(np.arange(len(parts), dtype=np.int32), part_face_counts)
+    materials, part_material = _distinct_materials(parts)
+    face_material = part_material[face_part]
+    if path.suffix.lower() == ".obj" and materials == (DEFAULT_MATERIAL,) and _names_mtllib(path):
+        notes.append(
+            f"{path.name} names a material library that could not be read: using a plain white material"
+        )
+    notes.extend(
+        f"{path.name}: the vertex or face colours of part '{part.name}' are ignored; "
+        "flowtex takes colours from materials"
+        for part in parts
+        if part.has_colors
+    )
+
+    source_face_uvs = _source_face_uvs(parts)
+    reason = _why_uvs_unusable(source_face_uvs, parts, path)
+    if reason is None:
+        face_uvs = source_face_uvs
+    else:
+        face_uvs, chart_count = _atlas(points, faces)
+        kept = "" if source_face_uvs is None else "; its own UVs are kept for sampling its texture"
+        notes.append(f"{reason}: unwrapped with xatlas into {chart_count} charts{kept}")
+
+    return MeshData(
+        points=points,
+        faces=faces.astype(np.int32),
+        face_uvs=face_uvs,
+        source_face_uvs=source_face_uvs,
+        face_part=face_part,
+        part_names=tuple(part.name for part in parts),
+        face_material=face_material,
+        materials=materials,
+        uvs_generated=reason is not None,
+        notes=tuple(notes),
+        source=path,
+    )
+
+
+def unwrap_uvs(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Compute a fresh UV atlas for a triangle mesh with xatlas.
+
+    Args:
+        points: Vertex positions, shape (V, 3), float. Weld them first: xatlas cuts charts along
+            edges whose faces do not share vertices.
+        faces: Triangles, shape (F, 3), int, indices into ``points``.
+
+    Returns:
+        UV of each face corner, shape (F, 3, 2), float64, faces in the order given. The charts fill
+        [0, 1]^2 with padding between them; zero-area faces map to a point.
+    """
+    return _atlas(points, faces)[0]
+
+
+def _read_scene(path: Path) -> trimesh.Scene:
+    """Check the path and parse the file with trimesh, turning every failure into a FlowtexError."""
+    if not path.exists():
+        raise FlowtexError(f"{path}: file not found; check the path")
+    if not path.is_file():
+        raise FlowtexError(f"{path}: is not a file; pass the mesh file itself")
+    format_name = MESH_FORMATS.get(path.suffix.lower())
+    if format_name is None:
+        raise FlowtexError(
+            f"{path}: unknown mesh format '{path.suffix}'; use OBJ, PLY, OFF, STL, GLB or GLTF"
+        )
+    if path.stat().st_size == 0:
+        raise FlowtexError(f"{path}: file is empty; re-export the mesh")
+    # Without split_objects an OBJ's `o` objects that share a material would become one part.
+    options = {"split_objects": True} if format_name == "OBJ" else {}
+    try:
+        return trimesh.load_scene(path, file_type=format_name.lower(), process=False, **options)
+    except Exception as error:
+        detail = " ".join(str(error).split()) or type(error).__name__
+        raise FlowtexError(
+            f"{path}: trimesh could not read it as {format_name} ({detail}); check it is a valid "
+            f"{format_name} file or re-export it"
+        ) from error
+
+
+def _flatten(scene: trimesh.Scene, path: Path) -> list[_Part]:
+    """One part per geometry node that has faces, its vertices moved into world space."""
+    # Point clouds and paths are geometry too, but have no faces to carry fluid.
+    nodes = [
+        node
+        for node in scene.graph.nodes_geometry
+        if len(getattr(scene.geometry[scene.graph[node][1]], "faces", ()))
+    ]
+    if not nodes:
+        raise FlowtexError(f"{path}: has no faces; flowtex needs a surface mesh, not a point cloud")
+    geometry_node_counts = {}
+    for node in nodes:
+        geometry_name = scene.graph[node][1]
+        geometry_node_counts[geometry_name] = geometry_node_counts.get(geometry_name, 0) + 1
+
+    parts = []
+    for node in nodes:
+        transform, geometry_name = scene.graph[node]
+        mesh = scene.geometry[geometry_name]
+        faces = np.asarray(mesh.faces, dtype=np.int64)
+        if faces.min() < 0 or faces.max() >= len(mesh.vertices):
+            raise FlowtexError(
+                f"{path}: a face of '{geometry_name}' refers to a vertex that does not exist; "
+                "re-export the mesh"
+            )
+        visual = mesh.visual
+        uv = getattr(visual, "uv", None)
+        has_uvs = uv is not None and len(uv) == len(mesh.vertices)
+        corner_uvs = np.asarray(uv, np.float64)[faces] if has_uvs else None
+        if np.linalg.det(transform[:3, :3]) < 0:
+            # A mirroring transform turns faces inside out; reversing their corners turns them back.
+            faces = faces[:, ::-1]
+            corner_uvs = None if corner_uvs is None else corner_uvs[:, ::-1]
+        # An instanced geometry appears under several nodes; the node tells its copies apart.
+        instanced = geometry_node_counts[geometry_name] > 1
+        parts.append(
+            _Part(
+                name=f"{geometry_name} ({node})" if instanced else geometry_name,
+                vertices=trimesh.transform_points(np.asarray(mesh.vertices, np.float64), transform),
+                faces=faces,
+                corner_uvs=corner_uvs,
+                material=getattr(visual, "material", None),
+                has_colors=getattr(visual, "kind", None) in ("vertex", "face"),
+            )
+        )
+    return parts
+
+
+def _weld(vertices: np.ndarray, corner_vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Merge coincident vertices and drop unused ones.
+
+    Args:
+        vertices: Positions, shape (n, 3), float64.
+        corner_vertices: Triangles, shape (F, 3), int, indices into ``vertices``.
+
+    Returns:
+        ``(points, faces)``: the welded positions, shape (V, 3), float64, in the order their first
+        vertex has in ``vertices``, and the triangles, shape (F, 3), int64, indices into ``points``.
+    """
+    used = np.unique(corner_vertices)
+    positions = vertices[used]
+    tolerance = WELD_TOLERANCE * np.linalg.norm(np.ptp(positions, axis=0))
+    # Merging exact copies first keeps the pair search small where many vertices share a position
+    # (a UV sphere's poles, a seam crossed by many charts).
+    unique_positions, unique_of_position = np.unique(positions, axis=0, return_inverse=True)
+    pairs = scipy.spatial.cKDTree(unique_positions).query_pairs(tolerance, output_type="ndarray")
+    adjacency = scipy.sparse.coo_matrix(
+        (np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])),
+        shape=(len(unique_positions), len(unique_positions)),
+    )
+    _, cluster_of_unique = scipy.sparse.csgraph.connected_components(adjacency, directed=False)
+    cluster_of_position = cluster_of_unique[unique_of_position.reshape(-1)]
+
+    _, first_position, cluster_index = np.unique(cluster_of_position, return_index=True, return_inverse=True)
+    order = np.argsort(first_position)
+    point_of_cluster = np.empty_like(order)
+    point_of_cluster[order] = np.arange(len(order))
+    point_of_position = point_of_cluster[cluster_index.reshape(-1)]
+    return positions[first_position[order]], point_of_position[np.searchsorted(used, corner_vertices)]
+
+
+def _distinct_materials(parts: list[_Part]) -> tuple[tuple[Material, ...], np.ndarray]:
+    """The distinct materials of the parts, and each part's index into them, shape (parts,), int32.
+
+    Materials count as one when what flowtex keeps of them (name, base colour, texture pixels) is
+    equal, so an OBJ's placeholder materials and a GLB's copies of one material come out once.
+    """
+    materials = []
+    index_of_content = {}
+    # Parts often share one trimesh material object; converting it once avoids copying its texture.
+    index_of_source = {}
+    part_material = np.empty(len(parts), dtype=np.int32)
+    for part_index, part in enumerate(parts):
+        source = id(part.material)
+        if source not in index_of_source:
+            material = _convert_material(part.material, fallback_name=f"material_{len(materials)}")
+            texture = material.base_texture
+            texture_key = None if texture is None else (texture.mode, texture.size, hash(texture.tobytes()))
+            content = (material.name, material.base_color, texture_key)
+            if content not in index_of_content:
+                index_of_content[content] = len(materials)
+                materials.append(material)
+            index_of_source[source] = index_of_content[content]
+        part_material[part_index] = index_of_source[source]
+    return tuple(materials), part_material
+
+
+def _convert_material(material: trimesh.visual.material.Material | None, fallback_name: str) -> Material:
+    """Keep what flowtex needs of a trimesh material: its name, base colour and colour texture."""
+    if isinstance(material, PBRMaterial):
+        factor = material.baseColorFactor
+        base_color = (1.0, 1.0, 1.0, 1.0) if factor is None else tuple(float(c) / 255.0 for c in factor)
+        texture = material.baseColorTexture
+    elif isinstance(material, SimpleMaterial) and not _is_placeholder(material):
+        # The MTL's Kd as written; SimpleMaterial.diffuse would round it to uint8 and invents a grey
+        # when the MTL has no Kd.
+        kd = np.atleast_1d(np.asarray(material.kwargs.get("kd", 1.0), dtype=np.float64))
+        rgb = kd[:3] if len(kd) >= 3 else np.repeat(kd[0], 3)
+        base_color = (*(float(c) for c in rgb), 1.0)
+        texture = material.image
+    else:
+        return DEFAULT_MATERIAL
+    if texture is not None:
+        texture = texture.convert("RGBA" if texture.has_transparency_data else "RGB")
+    return Material(name=material.name or fallback_name, base_color=base_color, base_texture=texture)
+
+
+def _is_placeholder(material: SimpleMaterial) -> bool:
+    """Whether this is the 2x2 grey image trimesh attaches to an OBJ with UVs but no MTL material."""
+    image = material.image
+    return (
+        image is not None
+        and image.size == (2, 2)
+        and np.array_equal(np.asarray(image), np.asarray(color_image()))
+    )
+
+
+def _names_mtllib(path: Path) -> bool:
+    """Whether an OBJ file has an `mtllib` line, i.e. expects materials trimesh may have failed to find."""
+    with path.open("rb") as file:
+        return any(line.lstrip().startswith(b"mtllib") for line in file)
+
+
+def _source_face_uvs(parts: list[_Part]) -> np.ndarray | None:
+    """The file's UV per face corner, shape (F, 3, 2), NaN on parts without UVs; None if no part has any."""
+    if all(part.corner_uvs is None for part in parts):
+        return None
+    return np.concatenate(
+        [
+            np.full((len(part.faces), 3, 2), np.nan) if part.corner_uvs is None else part.corner_uvs
+            for part in parts
+        ]
+    )
+
+
+def _why_uvs_unusable(source_face_uvs: np.ndarray | None, parts: list[_Part], path: Path) -> str | None:
+    """Why the file's UVs can't be baked into, as the start of a note; None when they can."""
+    if source_face_uvs is None:
+        return f"{path.name} has no UVs"
+    missing = [repr(part.name) for part in parts if part.corner_uvs is None]
+    if missing:
+        return f"{path.name}: {len(missing)} of {len(parts)} parts have no UVs ({', '.join(missing)})"
+    if not np.isfinite(source_face_uvs).all():
+        return f"{path.name} has NaN or infinite UVs"
+    low, high = source_face_uvs.min(axis=(0, 1)), source_face_uvs.max(axis=(0, 1))
+    if (low < -UV_TOLERANCE).any() or (high > 1.0 + UV_TOLERANCE).any():
+        return (
+            f"{path.name} has UVs outside [0, 1] (u {low[0]:.3g}..{high[0]:.3g}, "
+            f"v {low[1]:.3g}..{high[1]:.3g}), which repeat the texture instead of giving each point "
+            "a texel of its own"
+        )
+    return None
+
+
+def _atlas(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, int]:
+    """Unwrap with xatlas; returns the UV per face corner, shape (F, 3, 2), float64, and the chart count."""
+    atlas = xatlas.Atlas()
+    atlas.add_mesh(np.asarray(points, np.float32), np.asarray(faces, np.uint32))
+    pack_options = xatlas.PackOptions()
+    pack_options.padding = ATLAS_PADDING_TEXELS
+    atlas.generate(pack_options=pack_options)
+    source_vertex_of, atlas_faces, atlas_uvs = atlas[0]
+    atlas_corner = _match_corners(faces, source_vertex_of[atlas_faces])
+    return atlas_uvs.astype(np.float64)[atlas_faces.reshape(-1)[atlas_corner]], atlas.chart_count
+
+
+def _match_corners(faces: np.ndarray, atlas_faces: np.ndarray) -> np.ndarray:
+    """Find each input face corner among xatlas's output corners.
+
+    xatlas returns its faces in input order with their corners as given, but nothing in its interface
+    promises that, and a shuffled face would bake its texels into another face's triangle. So faces are
+    paired by their vertex set and corners by vertex.
+
+    Args:
+        faces: The input triangles, shape (F, 3), int.
+        atlas_faces: xatlas's output triangles in input vertex indices, shape (F, 3), int.
+
+    Returns:
+        Index of each input corner into ``atlas_faces.reshape(-1)``, shape (F, 3), int64.
+    """
+    # Stable sorts pair faces of equal vertex sets in their original order, so duplicates match up.
+    input_keys, atlas_keys = np.sort(faces, axis=1), np.sort(atlas_faces, axis=1)
+    input_order = np.lexsort(input_keys.T[::-1])
+    atlas_order = np.lexsort(atlas_keys.T[::-1])
+    if len(atlas_faces) != len(faces) or not np.array_equal(input_keys[input_order], atlas_keys[atlas_order]):
+        raise RuntimeError("xatlas returned different faces than it was given")
+    atlas_face_of = np.empty(len(faces), dtype=np.int64)
+    atlas_face_of[input_order] = atlas_order
+    matched = atlas_faces[atlas_face_of]
+    corner_in_atlas_face = np.argmax(matched[:, None, :] == faces[:, :, None], axis=2)
+    return 3 * atlas_face_of[:, None] + corner_in_atlas_face

@@ -1,0 +1,199 @@
+"""Regions the fluid cannot enter: 3D spheres and boxes, or white areas of a UV mask.
+
+A particle whose step would end inside a solid stays where it was and loses the part of its
+velocity that points into the solid, so it slides along the obstacle's outline (the paper's
+"SPH" letters). The pass runs only for scenes that have obstacles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+from PIL import Image
+
+from flowtex.scene import Obstacle
+from flowtex.solvers.walk import point_on_face
+from flowtex.state import State
+from flowtex.surface import Surface
+
+# The mask is blurred over this many texels before its gradient gives the outline's normal.
+MASK_NORMAL_BLUR = 2
+
+
+@wp.struct
+class ObstacleSet:
+    sphere_center: wp.array(dtype=wp.vec3)
+    sphere_radius: wp.array(dtype=float)
+    box_lower: wp.array(dtype=wp.vec3)
+    box_upper: wp.array(dtype=wp.vec3)
+    has_mask: int
+    mask: wp.array2d(dtype=float)
+    mask_gradient: wp.array2d(dtype=wp.vec2)
+    face_uv: wp.array2d(dtype=wp.vec2)
+
+
+@wp.func
+def mask_texel(obstacles: ObstacleSet, face: int, bary: wp.vec3):
+    uv = bary[0] * obstacles.face_uv[face, 0] + bary[1] * obstacles.face_uv[face, 1] + bary[2] * obstacles.face_uv[face, 2]
+    height = obstacles.mask.shape[0]
+    width = obstacles.mask.shape[1]
+    col = wp.clamp(int(uv[0] * float(width)), 0, width - 1)
+    row = wp.clamp(int((1.0 - uv[1]) * float(height)), 0, height - 1)
+    return wp.vec2i(row, col)
+
+
+@wp.func
+def solid_outward_normal(
+    obstacles: ObstacleSet,
+    face_jacobian: wp.array(dtype=Surface.mat32),
+    x: wp.vec3,
+    face: int,
+    bary: wp.vec3,
+):
+    """Zero when x is in free space; else the unit direction out of the solid that holds x."""
+    for s in range(obstacles.sphere_radius.shape[0]):
+        offset = x - obstacles.sphere_center[s]
+        if wp.length(offset) < obstacles.sphere_radius[s]:
+            return wp.normalize(offset)
+    for b in range(obstacles.box_lower.shape[0]):
+        lo = obstacles.box_lower[b]
+        hi = obstacles.box_upper[b]
+        if x[0] > lo[0] and x[0] < hi[0] and x[1] > lo[1] and x[1] < hi[1] and x[2] > lo[2] and x[2] < hi[2]:
+            # leave through the nearest side
+            best = float(1.0e30)
+            normal = wp.vec3(0.0)
+            for axis in range(3):
+                if x[axis] - lo[axis] < best:
+                    best = x[axis] - lo[axis]
+                    normal = wp.vec3(0.0)
+                    normal[axis] = -1.0
+                if hi[axis] - x[axis] < best:
+                    best = hi[axis] - x[axis]
+                    normal = wp.vec3(0.0)
+                    normal[axis] = 1.0
+            return normal
+    if obstacles.has_mask:
+        texel = mask_texel(obstacles, face, bary)
+        if obstacles.mask[texel[0], texel[1]] >= 0.5:
+            # a UV-space gradient becomes a surface gradient through J G^-1
+            j = face_jacobian[face]
+            g = wp.transpose(j) * j
+            grad = j * (wp.inverse(g) * obstacles.mask_gradient[texel[0], texel[1]])
+            if wp.length(grad) > 0.0:
+                return -wp.normalize(grad)
+            return wp.vec3(0.0, 0.0, 1.0e-6)
+    return wp.vec3(0.0)
+
+
+@wp.kernel
+def enforce_obstacles(
+    obstacles: ObstacleSet,
+    points: wp.array(dtype=wp.vec3),
+    faces: wp.array(dtype=wp.vec3i),
+    face_normal: wp.array(dtype=wp.vec3),
+    face_jacobian: wp.array(dtype=Surface.mat32),
+    face_before: wp.array(dtype=wp.int32),
+    bary_before: wp.array(dtype=wp.vec3),
+    particle_face: wp.array(dtype=wp.int32),
+    particle_bary: wp.array(dtype=wp.vec3),
+    particle_x: wp.array(dtype=wp.vec3),
+    particle_v: wp.array(dtype=wp.vec3),
+):
+    """Sends a particle that stepped into a solid back to where it was, without the velocity
+    that took it in."""
+    i = wp.tid()
+    outward = solid_outward_normal(obstacles, face_jacobian, particle_x[i], particle_face[i], particle_bary[i])
+    if wp.length(outward) == 0.0:
+        return
+    face = face_before[i]
+    n = face_normal[face]
+    outward = outward - wp.dot(outward, n) * n
+    if wp.length(outward) > 0.0:
+        outward = wp.normalize(outward)
+    v = particle_v[i]
+    v = v - wp.dot(v, n) * n
+    v = v - wp.min(wp.dot(v, outward), 0.0) * outward
+    particle_face[i] = face
+    particle_bary[i] = bary_before[i]
+    particle_x[i] = point_on_face(points, faces[face], bary_before[i])
+    particle_v[i] = v
+
+
+@wp.kernel
+def eval_inside_obstacles(
+    obstacles: ObstacleSet,
+    face_jacobian: wp.array(dtype=Surface.mat32),
+    x: wp.array(dtype=wp.vec3),
+    face: wp.array(dtype=wp.int32),
+    bary: wp.array(dtype=wp.vec3),
+    inside: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    inside[i] = int(wp.length(solid_outward_normal(obstacles, face_jacobian, x[i], face[i], bary[i])) > 0.0)
+
+
+@dataclass(eq=False)
+class Obstacles:
+    """The scene's obstacles on the device."""
+
+    surface: Surface
+    data: ObstacleSet
+
+    @staticmethod
+    def build(surface: Surface, obstacles: list[Obstacle]) -> Obstacles:
+        device = surface.device
+        spheres = [o for o in obstacles if o.kind == "sphere"]
+        boxes = [o for o in obstacles if o.kind == "box"]
+        masks = [o for o in obstacles if o.kind == "mask"]
+        data = ObstacleSet()
+        data.sphere_center = wp.array([o.center for o in spheres], dtype=wp.vec3, device=device)
+        data.sphere_radius = wp.array([o.radius for o in spheres], dtype=float, device=device)
+        data.box_lower = wp.array([o.lower for o in boxes], dtype=wp.vec3, device=device)
+        data.box_upper = wp.array([o.upper for o in boxes], dtype=wp.vec3, device=device)
+        data.has_mask = int(bool(masks))
+        if masks:
+            solid = np.zeros((1, 1), dtype=np.float32)
+            for o in masks:
+                image = np.asarray(Image.open(o.image).convert("L"), dtype=np.float32) / 255.0
+                solid = image if solid.shape == (1, 1) else np.maximum(solid, np.asarray(
+                    Image.fromarray(image).resize(solid.shape[::-1]), dtype=np.float32))
+            data.mask = wp.array(solid, dtype=float, device=device)
+            data.mask_gradient = wp.array(_uv_gradient(solid), dtype=wp.vec2, device=device)
+            data.face_uv = wp.array(surface.host_face_uvs.astype(np.float32), dtype=wp.vec2, device=device)
+        else:
+            data.mask = wp.zeros((1, 1), dtype=float, device=device)
+            data.mask_gradient = wp.zeros((1, 1), dtype=wp.vec2, device=device)
+            data.face_uv = wp.zeros((1, 3), dtype=wp.vec2, device=device)
+        return Obstacles(surface=surface, data=data)
+
+    def enforce(self, state_before: State, state_after: State) -> None:
+        s = self.surface
+        wp.launch(enforce_obstacles, dim=state_after.particle_count,
+                  inputs=[self.data, s.points, s.faces, s.face_normal, s.face_jacobian, state_before.particle_face,
+                          state_before.particle_bary],
+                  outputs=[state_after.particle_face, state_after.particle_bary, state_after.particle_x,
+                           state_after.particle_v],
+                  device=s.device)
+
+    def inside(self, face: np.ndarray, bary: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """Whether each point (face (N,), bary (N, 3), points (N, 3)) lies in a solid."""
+        device = self.surface.device
+        result = wp.zeros(len(face), dtype=wp.int32, device=device)
+        wp.launch(eval_inside_obstacles, dim=len(face),
+                  inputs=[self.data, self.surface.face_jacobian, wp.array(points, dtype=wp.vec3, device=device),
+                          wp.array(face.astype(np.int32), dtype=wp.int32, device=device),
+                          wp.array(bary, dtype=wp.vec3, device=device)],
+                  outputs=[result], device=device)
+        return result.numpy().astype(bool)
+
+
+def _uv_gradient(mask: np.ndarray) -> np.ndarray:
+    """d(mask)/d(u, v) of a blurred copy, per texel, shape (H, W, 2); rows run down, v up."""
+    from scipy.ndimage import gaussian_filter
+
+    smooth = gaussian_filter(mask, MASK_NORMAL_BLUR)
+    height, width = mask.shape
+    d_row, d_col = np.gradient(smooth)
+    return np.stack([d_col * width, -d_row * height], axis=-1).astype(np.float32)

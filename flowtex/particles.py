@@ -1,0 +1,317 @@
+"""Particles of every fluid: their constants (ParticleModel) and where they start (seeding).
+
+Spacing, smoothing length and mass follow from the particle count and the area the fluids
+start on, so the defaults are independent of the mesh's size and units.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+from PIL import Image
+from scipy.spatial import cKDTree
+
+from flowtex.errors import FlowtexError
+from flowtex.images import srgb_to_linear
+from flowtex.scene import Fluid, Scene, Source
+from flowtex.sph import poly6_constant
+from flowtex.state import State
+from flowtex.surface import Surface
+
+# Smoothing length in particle spacings: about 12 neighbours in 2D.
+SMOOTHING_PER_SPACING = 2.0
+# Default sound speed in terminal speeds (weakly compressible: density varies by ~1/MACH^2).
+SOUND_SPEEDS_PER_TERMINAL_SPEED = 10.0
+# Poisson-disk placement rejects candidates closer than this many spacings.
+MIN_DISTANCE_PER_SPACING = 0.8
+
+
+@dataclass(frozen=True, eq=False)
+class ParticleModel:
+    """Per-particle and per-fluid constants of a run (the particle half of the Model).
+
+    Attributes:
+        particle_count: N, number of particles.
+        fluid_count: F, number of fluids.
+        particle_fluid: Fluid index per particle, shape (N,), int32.
+        fluid_mass: Particle mass per fluid, shape (F,), float32 [areal density x mesh units^2].
+        fluid_rest_density: rho0 per fluid, shape (F,), float32.
+        fluid_stiffness: k of p = k (rho - rho0) per fluid, shape (F,), float32 [(mesh units/s)^2].
+        fluid_viscosity: Kinematic viscosity per fluid, shape (F,), float32 [mesh units^2/s].
+        fluid_drag: Substrate drag per fluid, shape (F,), float32 [1/s].
+        smoothing_length: h [mesh units].
+        spacing: Initial particle spacing [mesh units].
+        fluid_color_linear: Linear-light RGB per fluid, shape (F, 3), float64 (host).
+        meters_per_unit: Scale used to turn SI inputs into mesh units.
+    """
+
+    particle_count: int
+    fluid_count: int
+    particle_fluid: wp.array
+    fluid_mass: wp.array
+    fluid_rest_density: wp.array
+    fluid_stiffness: wp.array
+    fluid_viscosity: wp.array
+    fluid_drag: wp.array
+    smoothing_length: float
+    spacing: float
+    fluid_color_linear: np.ndarray
+    meters_per_unit: float
+    host_fluid: dict
+
+    @property
+    def has_viscosity(self) -> bool:
+        return bool(np.any(self.host_fluid["viscosity"] > 0.0))
+
+    @property
+    def sound_speed_max(self) -> float:
+        return float(np.sqrt(self.host_fluid["stiffness"].max()))
+
+    @property
+    def viscosity_max(self) -> float:
+        return float(self.host_fluid["viscosity"].max())
+
+    @property
+    def terminal_speed(self) -> float:
+        """Speed scale of the scene [mesh units/s]: how fast the least-dragged fluid runs down a wall."""
+        return float(self.host_fluid["terminal_speed"].max())
+
+
+def meters_per_unit(surface: Surface, scene: Scene) -> float:
+    """The scene's scale, or the one that makes the mesh's diagonal one metre."""
+    return scene.meters_per_unit if scene.meters_per_unit is not None else 1.0 / surface.stats.diagonal
+
+
+def seed_particles(surface: Surface, scene: Scene) -> tuple[ParticleModel, State]:
+    """Places every fluid on the surface and derives the particle constants.
+
+    The spacing s is chosen so that the particle count fills the fluids' starting area; points
+    are Poisson-disk samples at about that spacing. Masses are set so that the density inside
+    the starting patches equals each fluid's rest density (no initial pressure kick).
+
+    Raises:
+        FlowtexError: A source region misses the surface.
+    """
+    rng = np.random.default_rng(scene.seed)
+    mpu = meters_per_unit(surface, scene)
+    gravity = np.asarray(scene.gravity, dtype=np.float64) / mpu
+    sampler = SurfaceSampler(surface, rng)
+    regions = [_SourceRegion(surface, fluid.source) for fluid in scene.fluids]
+    top_area = scene.coverage * surface.stats.area
+    top_count = sum(1 for fluid in scene.fluids if fluid.source.kind == "top")
+    areas = np.array([
+        top_area / top_count if region.is_top else sampler.region_area(region.contains) for region in regions
+    ])
+    for i, area in enumerate(areas):
+        if area <= 0.0:
+            raise FlowtexError(f"scene: fluids[{i}].source covers no part of the surface; move or enlarge it")
+    shares = np.array([fluid.share for fluid in scene.fluids])
+    counts = np.maximum(1, np.round(scene.particle_count * shares / shares.sum())).astype(int)
+    spacing = math.sqrt(areas.sum() / counts.sum())
+    up = -gravity / np.linalg.norm(gravity) if np.linalg.norm(gravity) > 0 else np.array([0.0, 1.0, 0.0])
+    centers = _top_centers(surface, up, top_count)
+
+    taken = PoissonDisk(MIN_DISTANCE_PER_SPACING * spacing)
+    faces, barys, fluids = [], [], []
+    top_index = 0
+    for i, (fluid, region) in enumerate(zip(scene.fluids, regions)):
+        if region.is_top:
+            center = centers[top_index]
+            top_index += 1
+            radius = math.sqrt(areas[i] / math.pi)
+            face, bary, points = sampler.near(center, 3.0 * radius + surface.stats.diagonal * 1e-3, spacing)
+            order = np.argsort(np.linalg.norm(points - center, axis=1), kind="stable")
+        else:
+            face, bary, points = sampler.within(region.contains, spacing)
+            order = np.arange(len(face))
+        keep = taken.accept(points[order], limit=counts[i])
+        chosen = order[keep]
+        if len(chosen) == 0:
+            raise FlowtexError(f"scene: fluids[{i}].source has no room for particles; move or enlarge it")
+        faces.append(face[chosen])
+        barys.append(bary[chosen])
+        fluids.append(np.full(len(chosen), i, dtype=np.int32))
+    face = np.concatenate(faces)
+    bary = np.concatenate(barys)
+    fluid = np.concatenate(fluids)
+    x = surface_points(surface, face, bary)
+
+    h = SMOOTHING_PER_SPACING * spacing
+    unit_density = _unit_mass_density(x, surface.host_face_normal[face], h)
+    host = _fluid_constants(scene.fluids, gravity, mpu)
+    mass = np.array([
+        host["rest_density"][f] / np.percentile(unit_density[fluid == f], 75) for f in range(len(scene.fluids))
+    ])
+    device = surface.device
+    model = ParticleModel(
+        particle_count=len(face),
+        fluid_count=len(scene.fluids),
+        particle_fluid=wp.array(fluid, dtype=wp.int32, device=device),
+        fluid_mass=wp.array(mass, dtype=wp.float32, device=device),
+        fluid_rest_density=wp.array(host["rest_density"], dtype=wp.float32, device=device),
+        fluid_stiffness=wp.array(host["stiffness"], dtype=wp.float32, device=device),
+        fluid_viscosity=wp.array(host["viscosity"], dtype=wp.float32, device=device),
+        fluid_drag=wp.array(host["drag"], dtype=wp.float32, device=device),
+        smoothing_length=h,
+        spacing=spacing,
+        fluid_color_linear=srgb_to_linear(scene.fluid_colors()).astype(np.float64),
+        meters_per_unit=mpu,
+        host_fluid={**host, "mass": mass, "count": np.bincount(fluid, minlength=len(scene.fluids))},
+    )
+    state = State(
+        particle_face=wp.array(face.astype(np.int32), dtype=wp.int32, device=device),
+        particle_bary=wp.array(bary, dtype=wp.vec3, device=device),
+        particle_x=wp.array(x, dtype=wp.vec3, device=device),
+        particle_v=wp.zeros(len(face), dtype=wp.vec3, device=device),
+        particle_rho=wp.zeros(len(face), dtype=wp.float32, device=device),
+    )
+    return model, state
+
+
+def _fluid_constants(fluids: list[Fluid], gravity: np.ndarray, mpu: float) -> dict[str, np.ndarray]:
+    """SI fluid parameters turned into mesh units, with the default stiffness from the terminal speed."""
+    g = max(float(np.linalg.norm(gravity)), 1e-12)
+    drag = np.array([f.drag for f in fluids], dtype=np.float64)
+    # a fluid without drag falls freely; one second of free fall sets its speed scale
+    terminal = np.where(drag > 0, g / np.maximum(drag, 1e-12), g * 1.0)
+    stiffness = np.array([f.stiffness for f in fluids]) * (SOUND_SPEEDS_PER_TERMINAL_SPEED * terminal.max()) ** 2
+    return {
+        "rest_density": np.array([f.rest_density for f in fluids], dtype=np.float64),
+        "stiffness": stiffness,
+        "viscosity": np.array([f.viscosity for f in fluids], dtype=np.float64) / mpu**2,
+        "drag": drag,
+        "terminal_speed": terminal,
+    }
+
+
+def surface_points(surface: Surface, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """3D points at barycentric coordinates ``bary`` (N, 3) of faces ``face`` (N,)."""
+    corners = surface.host_points[surface.host_faces[face]]
+    return np.einsum("nk,nkd->nd", bary, corners)
+
+
+def _unit_mass_density(x: np.ndarray, normal: np.ndarray, h: float) -> np.ndarray:
+    """SPH density of unit-mass particles, with the solver's kernel and facing rule."""
+    tree = cKDTree(x)
+    pairs = tree.query_pairs(h, output_type="ndarray")
+    poly6 = poly6_constant(h)
+    density = np.full(len(x), poly6 * h**6)
+    if len(pairs):
+        i, j = pairs[:, 0], pairs[:, 1]
+        facing = np.einsum("nd,nd->n", normal[i], normal[j]) >= -0.5
+        r2 = np.sum((x[i] - x[j]) ** 2, axis=1)
+        w = np.where(facing, poly6 * (h * h - r2) ** 3, 0.0)
+        np.add.at(density, i, w)
+        np.add.at(density, j, w)
+    return density
+
+
+def _top_centers(surface: Surface, up: np.ndarray, count: int) -> list[np.ndarray]:
+    """Centres of the "top" patches: the highest point, then points of the top band spread apart."""
+    if count == 0:
+        return []
+    walkable = surface.walkable_faces
+    points = surface.host_points[surface.host_faces[walkable]].mean(axis=1)
+    height = points @ up
+    band = points[height >= height.max() - 0.2 * (height.max() - height.min())]
+    band_height = band @ up
+    centers = [band[np.argmax(band_height)]]
+    reach = np.full(len(band), np.inf)
+    for _ in range(count - 1):
+        reach = np.minimum(reach, np.linalg.norm(band - centers[-1], axis=1))
+        # spread apart, but prefer higher points among those far enough apart
+        score = reach * (1.0 + (band_height - band_height.min()) / max(np.ptp(band_height), 1e-12))
+        centers.append(band[np.argmax(score)])
+    return centers
+
+
+class _SourceRegion:
+    """A source's region as a predicate on surface points."""
+
+    def __init__(self, surface: Surface, source: Source):
+        self.surface = surface
+        self.source = source
+        self.is_top = source.kind == "top"
+        if source.kind == "mask":
+            self.mask = np.asarray(Image.open(source.image).convert("L"), dtype=np.float32) / 255.0
+
+    def contains(self, face: np.ndarray, bary: np.ndarray, points: np.ndarray) -> np.ndarray:
+        source = self.source
+        if source.kind == "sphere":
+            return np.linalg.norm(points - np.asarray(source.center), axis=1) <= source.radius
+        uv = np.einsum("nk,nkd->nd", bary, self.surface.host_face_uvs[face])
+        if source.kind == "uv_rect":
+            u0, v0, u1, v1 = source.rect
+            return (uv[:, 0] >= u0) & (uv[:, 0] <= u1) & (uv[:, 1] >= v0) & (uv[:, 1] <= v1)
+        height, width = self.mask.shape
+        col = np.clip((uv[:, 0] * width).astype(int), 0, width - 1)
+        row = np.clip(((1.0 - uv[:, 1]) * height).astype(int), 0, height - 1)
+        return self.mask[row, col] >= 0.5
+
+
+class SurfaceSampler:
+    """Uniform random points on the walkable faces of a surface."""
+
+    def __init__(self, surface: Surface, rng: np.random.Generator):
+        self.surface = surface
+        self.rng = rng
+        self.faces = surface.walkable_faces
+        self.area = surface.host_face_area[self.faces]
+
+    def sample(self, faces: np.ndarray, area: np.ndarray, count: int):
+        face = faces[self.rng.choice(len(faces), size=count, p=area / area.sum())]
+        r1 = np.sqrt(self.rng.random(count))
+        r2 = self.rng.random(count)
+        bary = np.stack([1.0 - r1, r1 * (1.0 - r2), r1 * r2], axis=1)
+        return face, bary, surface_points(self.surface, face, bary)
+
+    def region_area(self, contains, samples: int = 40000) -> float:
+        face, bary, points = self.sample(self.faces, self.area, samples)
+        return self.area.sum() * float(np.mean(contains(face, bary, points)))
+
+    def _candidates(self, faces, area, spacing):
+        # about six candidates per final point, enough for Poisson-disk elimination to pack well
+        count = int(min(6.0 * area.sum() / spacing**2 + 16, 2e7))
+        return self.sample(faces, area, count)
+
+    def near(self, center: np.ndarray, radius: float, spacing: float):
+        centroids = self.surface.host_points[self.surface.host_faces[self.faces]].mean(axis=1)
+        close = np.linalg.norm(centroids - center, axis=1) <= radius
+        if not np.any(close):
+            close = np.argsort(np.linalg.norm(centroids - center, axis=1))[:1]
+        return self._candidates(self.faces[close], self.area[close], spacing)
+
+    def within(self, contains, spacing: float):
+        face, bary, points = self._candidates(self.faces, self.area, spacing)
+        inside = contains(face, bary, points)
+        return face[inside], bary[inside], points[inside]
+
+
+class PoissonDisk:
+    """Accepts points in order, rejecting any closer than ``min_distance`` to one accepted before."""
+
+    def __init__(self, min_distance: float):
+        self.min_distance = min_distance
+        self.accepted: list[np.ndarray] = []
+
+    def accept(self, points: np.ndarray, limit: int) -> np.ndarray:
+        """Indices of the accepted points among ``points`` (at most ``limit``)."""
+        previous = np.concatenate(self.accepted) if self.accepted else np.zeros((0, 3))
+        blocked = np.zeros(len(points), dtype=bool)
+        if len(previous):
+            blocked = cKDTree(previous).query(points, distance_upper_bound=self.min_distance)[0] < np.inf
+        near = cKDTree(points).query_ball_point(points, self.min_distance)
+        keep = []
+        for index in range(len(points)):
+            if blocked[index]:
+                continue
+            keep.append(index)
+            blocked[near[index]] = True
+            if len(keep) == limit:
+                break
+        keep = np.asarray(keep, dtype=np.int64)
+        self.accepted.append(points[keep])
+        return keep

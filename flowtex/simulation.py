@@ -1,0 +1,167 @@
+"""Driving a solver over frames: adaptive substeps, the turning model, and health checks."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from flowtex.errors import FlowtexError
+from flowtex.obstacles import Obstacles
+from flowtex.particles import ParticleModel
+from flowtex.scene import Rotation, Scene
+from flowtex.solvers.neighbor import SolverNeighbor
+from flowtex.state import Control, State
+from flowtex.surface import Surface
+
+# Courant numbers of the explicit scheme: sound and particle speed, viscous diffusion, force.
+CFL_SOUND = 0.4
+CFL_VISCOSITY = 0.125
+CFL_FORCE = 0.25
+
+
+@dataclass
+class StepStatistics:
+    """Time steps taken and what limited them; kept for the report."""
+
+    steps: int = 0
+    dt_min: float = math.inf
+    dt_max: float = 0.0
+    substeps_per_frame: list[int] = field(default_factory=list)
+    limited_by: dict[str, int] = field(default_factory=lambda: {"sound": 0, "viscosity": 0, "force": 0})
+    cfl_max: float = 0.0
+    density_error_mean: float = 0.0
+    density_error_max: float = 0.0
+    lost_particles: int = 0
+
+    def as_dict(self) -> dict:
+        substeps = np.array(self.substeps_per_frame or [0])
+        return {
+            "steps": self.steps,
+            "dt_min": self.dt_min if self.steps else None,
+            "dt_max": self.dt_max if self.steps else None,
+            "substeps_per_frame": {"min": int(substeps.min()), "max": int(substeps.max()),
+                                   "mean": float(substeps.mean())},
+            "limited_by": self.limited_by,
+        }
+
+
+def rotation_matrix(axis, angle: float) -> np.ndarray:
+    """Rotation by ``angle`` radians about ``axis`` (Rodrigues)."""
+    k = np.asarray(axis, dtype=np.float64)
+    k = k / np.linalg.norm(k)
+    cross = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * cross + (1.0 - math.cos(angle)) * cross @ cross
+
+
+def gravity_in_model(gravity_world: np.ndarray, rotation: Rotation | None, time: float) -> np.ndarray:
+    """Gravity seen from the model's own frame at ``time``, as the model turns in the world."""
+    if rotation is None or time <= rotation.start:
+        return gravity_world
+    angle = math.radians(rotation.degrees_per_second) * (time - rotation.start)
+    return rotation_matrix(rotation.axis, angle).T @ gravity_world
+
+
+class Simulation:
+    """Advances the particles frame by frame with as many substeps as stability needs.
+
+    Args:
+        surface, particles, state: The surface, the particles' constants and their start.
+        scene: Gravity, rotation, obstacles, frame rate and the substep cap.
+    """
+
+    def __init__(self, surface: Surface, particles: ParticleModel, state: State, scene: Scene):
+        self.surface = surface
+        self.particles = particles
+        self.scene = scene
+        self.solver = SolverNeighbor(surface, particles)
+        self.obstacles = Obstacles.build(surface, scene.obstacles) if scene.obstacles else None
+        self.state = state
+        self.next_state = state.clone()
+        self.time = 0.0
+        self.frame_dt = 1.0 / scene.fps
+        self.gravity_world = np.asarray(scene.gravity, dtype=np.float64) / particles.meters_per_unit
+        self.control = Control(gravity=wp.array([self.gravity_world], dtype=wp.vec3, device=surface.device))
+        self.stats = StepStatistics()
+        self.passes = list(self.solver.passes)
+        if self.obstacles is not None:
+            self.passes.insert(self.passes.index("integrate") + 1, "obstacles")
+        if scene.rotation is not None:
+            self.passes.append("rotation")
+
+    def stable_dt(self) -> tuple[float, str]:
+        """The largest stable step for the current state, and which limit sets it."""
+        p = self.particles
+        h = p.smoothing_length
+        speed = float(np.sqrt((self.state.particle_v.numpy() ** 2).sum(axis=1).max(initial=0.0)))
+        accel = self.solver.particle_accel.numpy()
+        accel_max = float(np.sqrt((accel**2).sum(axis=1).max(initial=0.0))) + float(np.linalg.norm(self.gravity_world))
+        limits = {"sound": CFL_SOUND * h / (p.sound_speed_max + speed)}
+        if p.viscosity_max > 0.0:
+            limits["viscosity"] = CFL_VISCOSITY * h * h / p.viscosity_max
+        if accel_max > 0.0:
+            limits["force"] = CFL_FORCE * math.sqrt(h / accel_max)
+        name = min(limits, key=limits.get)
+        return limits[name], name
+
+    def advance_frame(self, frame: int) -> None:
+        """Simulates one frame's time.
+
+        Raises:
+            FlowtexError: The frame would need more substeps than ``max_substeps``, or the state
+                became non-finite.
+        """
+        dt_stable, limit = self.stable_dt()
+        substeps = max(1, math.ceil(self.frame_dt / dt_stable - 1e-9))
+        if substeps > self.scene.max_substeps:
+            raise FlowtexError(_too_many_substeps(frame, substeps, self.scene.max_substeps, limit))
+        dt = self.frame_dt / substeps
+        rotating = self.scene.rotation is not None
+        for _ in range(substeps):
+            if rotating:
+                self.control.gravity.assign([gravity_in_model(self.gravity_world, self.scene.rotation, self.time)])
+            self.solver.step(self.state, self.next_state, self.control, dt)
+            if self.obstacles is not None:
+                self.obstacles.enforce(self.state, self.next_state)
+            self.state, self.next_state = self.next_state, self.state
+            self.time += dt
+        self._record(frame, dt, substeps, limit)
+
+    def _record(self, frame: int, dt: float, substeps: int, limit: str) -> None:
+        s = self.stats
+        s.steps += substeps
+        s.dt_min, s.dt_max = min(s.dt_min, dt), max(s.dt_max, dt)
+        s.substeps_per_frame.append(substeps)
+        s.limited_by[limit] += 1
+        v = self.state.particle_v.numpy()
+        x = self.state.particle_x.numpy()
+        if not (np.isfinite(v).all() and np.isfinite(x).all()):
+            raise FlowtexError(
+                f"simulation became unstable at frame {frame} (non-finite velocities); "
+                "lower the fluids' stiffness or gravity, or raise max_substeps"
+            )
+        speed = float(np.sqrt((v**2).sum(axis=1).max(initial=0.0)))
+        h = self.particles.smoothing_length
+        s.cfl_max = max(s.cfl_max, (self.particles.sound_speed_max + speed) * dt / h)
+        rho = self.state.particle_rho.numpy()
+        rest = self.particles.host_fluid["rest_density"][self.particles.particle_fluid.numpy()]
+        # compression only: below rest density is a free surface, not an error
+        excess = np.maximum(rho / rest - 1.0, 0.0)
+        s.density_error_mean = max(s.density_error_mean, float(excess.mean()))
+        s.density_error_max = max(s.density_error_max, float(excess.max()))
+        bary = self.state.particle_bary.numpy()
+        face = self.state.particle_face.numpy()
+        on_surface = (face >= 0) & (face < self.surface.stats.face_count) & np.all(bary >= -1e-5, axis=1) \
+            & (np.abs(bary.sum(axis=1) - 1.0) < 1e-4)
+        s.lost_particles = max(s.lost_particles, int((~on_surface).sum()))
+
+
+def _too_many_substeps(frame: int, substeps: int, cap: int, limit: str) -> str:
+    cause = {
+        "sound": "the fluids' stiffness (sound speed) is too high for this frame rate; lower stiffness",
+        "viscosity": "a fluid's viscosity is too high for this particle spacing; lower viscosity or the particle count",
+        "force": "forces are too strong (gravity or pressure); lower gravity or stiffness",
+    }[limit]
+    return f"frame {frame} needs {substeps} substeps (max_substeps is {cap}): {cause}, or raise max_substeps"

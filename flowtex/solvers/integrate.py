@@ -1,0 +1,80 @@
+"""Time integration shared by every solver: accelerate, damp, then walk over the surface."""
+
+from __future__ import annotations
+
+import warp as wp
+
+from flowtex.particles import ParticleModel
+from flowtex.solvers.walk import SurfaceWalker, point_on_face, walk_on_surface
+from flowtex.state import Control, State
+from flowtex.surface import Surface
+
+
+@wp.kernel
+def integrate_particles_kernel(
+    points: wp.array(dtype=wp.vec3),
+    faces: wp.array(dtype=wp.vec3i),
+    face_normal: wp.array(dtype=wp.vec3),
+    face_bary_grad: wp.array(dtype=wp.mat33),
+    face_adjacent: wp.array(dtype=wp.vec3i),
+    particle_fluid: wp.array(dtype=wp.int32),
+    fluid_drag: wp.array(dtype=float),
+    gravity: wp.array(dtype=wp.vec3),
+    particle_accel: wp.array(dtype=wp.vec3),
+    face_in: wp.array(dtype=wp.int32),
+    bary_in: wp.array(dtype=wp.vec3),
+    v_in: wp.array(dtype=wp.vec3),
+    rho_in: wp.array(dtype=float),
+    dt: float,
+    face_out: wp.array(dtype=wp.int32),
+    bary_out: wp.array(dtype=wp.vec3),
+    x_out: wp.array(dtype=wp.vec3),
+    v_out: wp.array(dtype=wp.vec3),
+    rho_out: wp.array(dtype=float),
+):
+    """Symplectic Euler on the surface: :math:`v \\leftarrow (v + \\Delta t (a + g_t)) / (1 + \\Delta t \\lambda)`,
+    then the particle walks :math:`v \\Delta t` across faces (paper eq. 8, in 3D tangent space).
+
+    :math:`g_t` is gravity projected on the face's plane; :math:`\\lambda` is the fluid's drag on
+    the substrate, taken implicitly so any drag is stable.
+    """
+    i = wp.tid()
+    face = face_in[i]
+    n = face_normal[face]
+    g = gravity[0]
+    v = v_in[i] + dt * (particle_accel[i] + g - wp.dot(g, n) * n)
+    v = (v - wp.dot(v, n) * n) / (1.0 + dt * fluid_drag[particle_fluid[i]])
+    walker = SurfaceWalker()
+    walker.face = face
+    walker.bary = bary_in[i]
+    walker.velocity = v
+    walker.displacement = v * dt
+    walker = walk_on_surface(points, faces, face_bary_grad, face_adjacent, walker)
+    n_end = face_normal[walker.face]
+    face_out[i] = walker.face
+    bary_out[i] = walker.bary
+    x_out[i] = point_on_face(points, faces[walker.face], walker.bary)
+    v_out[i] = walker.velocity - wp.dot(walker.velocity, n_end) * n_end
+    rho_out[i] = rho_in[i]
+
+
+def integrate_particles(
+    surface: Surface,
+    particles: ParticleModel,
+    state_in: State,
+    state_out: State,
+    particle_accel: wp.array,
+    control: Control,
+    dt: float,
+) -> None:
+    """Launches :func:`integrate_particles_kernel` over every particle."""
+    wp.launch(
+        integrate_particles_kernel,
+        dim=particles.particle_count,
+        inputs=[surface.points, surface.faces, surface.face_normal, surface.face_bary_grad, surface.face_adjacent,
+                particles.particle_fluid, particles.fluid_drag, control.gravity, particle_accel,
+                state_in.particle_face, state_in.particle_bary, state_in.particle_v, state_in.particle_rho, dt],
+        outputs=[state_out.particle_face, state_out.particle_bary, state_out.particle_x, state_out.particle_v,
+                 state_out.particle_rho],
+        device=surface.device,
+    )

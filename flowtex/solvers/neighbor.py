@@ -1,0 +1,300 @@
+"""The exact solver: SPH sums over neighbours found with a hash grid on 3D positions.
+
+Read top to bottom it is the paper's recipe (section 2): density, then pressure, then viscosity,
+then the shared integration that walks every particle over the surface. Neighbours are searched
+in 3D, so UV seams and topology do not matter; a neighbour whose face looks the other way (the
+far side of a thin wall) is not counted.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from flowtex.particles import ParticleModel
+from flowtex.solvers.integrate import integrate_particles
+from flowtex.sph import (
+    grad_w_spiky,
+    lap_w_viscosity,
+    poly6_constant,
+    spiky_gradient_constant,
+    viscosity_laplacian_constant,
+    w_poly6,
+)
+from flowtex.state import Control, State
+from flowtex.surface import Surface
+
+# Neighbours count when their faces' normals are within about 120 degrees: a cube's edge joins
+# fluid on both faces, while the two sides of a thin wall (normals opposed) stay apart.
+FACING_COS = -0.5
+# Neighbour lists reach this many smoothing lengths beyond h, so on the CPU one list serves
+# several steps: it is rebuilt only once particles have moved far enough to change pairs.
+NEIGHBOR_SKIN = 0.3
+
+
+@wp.func
+def pressure_of(rho: float, fluid: int, fluid_stiffness: wp.array(dtype=float), fluid_rest_density: wp.array(dtype=float)):
+    """Equation of state :math:`p = k (\\rho - \\rho_0)` (paper eq. 5), floored at zero.
+
+    Below rest density the paper's pressure turns negative and pulls particles together; at a
+    free surface two lone particles then fall onto each other and fly apart (the tensile
+    instability). A thin film on a surface has no surface tension to model this way, so the
+    pull is dropped."""
+    return fluid_stiffness[fluid] * wp.max(rho - fluid_rest_density[fluid], 0.0)
+
+
+@wp.kernel
+def find_neighbors(
+    grid: wp.uint64,
+    particle_x: wp.array(dtype=wp.vec3),
+    particle_face: wp.array(dtype=wp.int32),
+    face_normal: wp.array(dtype=wp.vec3),
+    reach: float,
+    neighbor_count: wp.array(dtype=wp.int32),
+    neighbor_index: wp.array2d(dtype=wp.int32),
+    neighbor_overflow: wp.array(dtype=wp.int32),
+):
+    """Lists, for each particle, the others within ``reach`` whose faces look the same way."""
+    i = wp.hash_grid_point_id(grid, wp.tid())
+    x = particle_x[i]
+    n = face_normal[particle_face[i]]
+    capacity = neighbor_index.shape[1]
+    count = int(0)
+    for j in wp.hash_grid_query(grid, x, reach):
+        if j != i and wp.length(x - particle_x[j]) < reach and wp.dot(n, face_normal[particle_face[j]]) >= FACING_COS:
+            if count < capacity:
+                neighbor_index[i, count] = j
+                count += 1
+            else:
+                wp.atomic_add(neighbor_overflow, 0, 1)
+    neighbor_count[i] = count
+
+
+@wp.kernel
+def measure_drift(
+    particle_x: wp.array(dtype=wp.vec3),
+    listed_x: wp.array(dtype=wp.vec3),
+    max_drift: wp.array(dtype=float),
+):
+    """Largest distance any particle has moved since the neighbour lists were built."""
+    i = wp.tid()
+    wp.atomic_max(max_drift, 0, wp.length(particle_x[i] - listed_x[i]))
+
+
+@wp.kernel
+def eval_density(
+    particle_x: wp.array(dtype=wp.vec3),
+    particle_fluid: wp.array(dtype=wp.int32),
+    neighbor_count: wp.array(dtype=wp.int32),
+    neighbor_index: wp.array2d(dtype=wp.int32),
+    fluid_mass: wp.array(dtype=float),
+    h: float,
+    poly6: float,
+    particle_rho: wp.array(dtype=float),
+):
+    """Density :math:`\\rho_i = \\sum_j m_j W_{poly6}(|x_i - x_j|, h)`, self included (paper eq. 4)."""
+    i = wp.tid()
+    x = particle_x[i]
+    rho = fluid_mass[particle_fluid[i]] * w_poly6(0.0, h, poly6)
+    for k in range(neighbor_count[i]):
+        j = neighbor_index[i, k]
+        rho += fluid_mass[particle_fluid[j]] * w_poly6(wp.length(x - particle_x[j]), h, poly6)
+    particle_rho[i] = rho
+
+
+@wp.kernel
+def eval_pressure_force(
+    particle_x: wp.array(dtype=wp.vec3),
+    particle_v: wp.array(dtype=wp.vec3),
+    particle_face: wp.array(dtype=wp.int32),
+    particle_fluid: wp.array(dtype=wp.int32),
+    particle_rho: wp.array(dtype=float),
+    neighbor_count: wp.array(dtype=wp.int32),
+    neighbor_index: wp.array2d(dtype=wp.int32),
+    face_normal: wp.array(dtype=wp.vec3),
+    fluid_mass: wp.array(dtype=float),
+    fluid_stiffness: wp.array(dtype=float),
+    fluid_rest_density: wp.array(dtype=float),
+    h: float,
+    spiky_grad: float,
+    artificial_viscosity: float,
+    particle_accel: wp.array(dtype=wp.vec3),
+):
+    """Pressure acceleration :math:`-\\sum_j m_j (p_i + p_j)/(2 \\rho_i \\rho_j) \\nabla W_{spiky}`
+    (paper eq. 6), plus Monaghan's artificial viscosity on approaching pairs, in the tangent
+    plane of particle i."""
+    i = wp.tid()
+    x = particle_x[i]
+    v = particle_v[i]
+    n = face_normal[particle_face[i]]
+    fluid = particle_fluid[i]
+    rho = particle_rho[i]
+    p = pressure_of(rho, fluid, fluid_stiffness, fluid_rest_density)
+    sound_i = wp.sqrt(fluid_stiffness[fluid])
+    accel = wp.vec3(0.0)
+    for k in range(neighbor_count[i]):
+        j = neighbor_index[i, k]
+        x_ij = x - particle_x[j]
+        r = wp.length(x_ij)
+        fluid_j = particle_fluid[j]
+        rho_j = particle_rho[j]
+        p_j = pressure_of(rho_j, fluid_j, fluid_stiffness, fluid_rest_density)
+        grad = grad_w_spiky(x_ij, r, h, spiky_grad)
+        m_j = fluid_mass[fluid_j]
+        accel -= (m_j * (p + p_j) / (2.0 * rho * rho_j)) * grad
+        approach = wp.dot(v - particle_v[j], x_ij)
+        if approach < 0.0:
+            mu_ij = h * approach / (r * r + 0.01 * h * h)
+            sound = 0.5 * (sound_i + wp.sqrt(fluid_stiffness[fluid_j]))
+            accel += (m_j * artificial_viscosity * sound * mu_ij / (0.5 * (rho + rho_j))) * grad
+    particle_accel[i] = accel - wp.dot(accel, n) * n
+
+
+@wp.kernel
+def eval_viscosity_force(
+    particle_x: wp.array(dtype=wp.vec3),
+    particle_v: wp.array(dtype=wp.vec3),
+    particle_face: wp.array(dtype=wp.int32),
+    particle_fluid: wp.array(dtype=wp.int32),
+    particle_rho: wp.array(dtype=float),
+    neighbor_count: wp.array(dtype=wp.int32),
+    neighbor_index: wp.array2d(dtype=wp.int32),
+    face_normal: wp.array(dtype=wp.vec3),
+    fluid_mass: wp.array(dtype=float),
+    fluid_viscosity: wp.array(dtype=float),
+    h: float,
+    visc_lap: float,
+    particle_accel: wp.array(dtype=wp.vec3),
+):
+    """Viscous acceleration :math:`\\nu \\sum_j m_j (v_j - v_i)/\\rho_j \\nabla^2 W_{vis}` (paper
+    eq. 7 divided by rho_i, with mu = nu rho); a neighbour's velocity is first laid into i's
+    tangent plane, and the pair uses the mean of the two kinematic viscosities."""
+    i = wp.tid()
+    x = particle_x[i]
+    v = particle_v[i]
+    n = face_normal[particle_face[i]]
+    nu = fluid_viscosity[particle_fluid[i]]
+    accel = wp.vec3(0.0)
+    for k in range(neighbor_count[i]):
+        j = neighbor_index[i, k]
+        lap = lap_w_viscosity(wp.length(x - particle_x[j]), h, visc_lap)
+        fluid_j = particle_fluid[j]
+        v_j = particle_v[j]
+        v_j = v_j - wp.dot(v_j, n) * n
+        nu_ij = 0.5 * (nu + fluid_viscosity[fluid_j])
+        accel += (nu_ij * fluid_mass[fluid_j] * lap / particle_rho[j]) * (v_j - v)
+    particle_accel[i] = particle_accel[i] + accel
+
+
+class SolverNeighbor:
+    """Exact surface SPH with a hash-grid neighbour search.
+
+    Each step finds every particle's neighbours once (the grid query is the expensive part on
+    a CPU) and the density, pressure and viscosity passes read that list.
+
+    Args:
+        surface: The static surface.
+        particles: Per-particle and per-fluid constants (mass, stiffness, viscosity, ...).
+        artificial_viscosity: Monaghan's alpha, damping only approaching pairs; it keeps an
+            inviscid fluid from ringing without a separate viscosity pass.
+        max_neighbors: Capacity of each particle's neighbour list; at rest a particle has about
+            12, and neighbours beyond the capacity are dropped and counted in ``neighbor_overflow``.
+    """
+
+    def __init__(self, surface: Surface, particles: ParticleModel, *, artificial_viscosity: float = 0.02,
+                 max_neighbors: int = 48):
+        self.surface = surface
+        self.particles = particles
+        self.artificial_viscosity = artificial_viscosity
+        device = surface.device
+        count = particles.particle_count
+        # about one particle per cell keeps both the grid's clearing and its queries cheap
+        dim = int(min(128, max(8, round(count ** (1.0 / 3.0)))))
+        self.grid = wp.HashGrid(dim, dim, dim, device=device)
+        self.neighbor_count = wp.zeros(count, dtype=wp.int32, device=device)
+        self.neighbor_index = wp.zeros((count, max_neighbors), dtype=wp.int32, device=device)
+        self.neighbor_overflow = wp.zeros(1, dtype=wp.int32, device=device)
+        self.particle_accel = wp.zeros(count, dtype=wp.vec3, device=device)
+        # a GPU queries the grid faster than the host can check the drift, so it lists every step
+        self.reuse_lists = not device.is_cuda
+        self.neighbor_reach = particles.smoothing_length * (1.0 + (NEIGHBOR_SKIN if self.reuse_lists else 0.0))
+        self.listed_x = wp.zeros(count, dtype=wp.vec3, device=device)
+        self.max_drift = wp.zeros(1, dtype=float, device=device)
+        self.lists_valid = False
+        self.list_builds = 0
+        h = particles.smoothing_length
+        self._poly6 = poly6_constant(h)
+        self._spiky_grad = spiky_gradient_constant(h)
+        self._visc_lap = viscosity_laplacian_constant(h)
+        self.passes = ["neighbors", "density", "pressure"]
+        if particles.has_viscosity:
+            self.passes.append("viscosity")
+        self.passes.append("integrate")
+
+    def step(self, state_in: State, state_out: State, control: Control, dt: float) -> None:
+        """Advances ``state_in`` by ``dt`` seconds into ``state_out``."""
+        if self.lists_are_stale(state_in):
+            self.find_neighbors(state_in)
+        self.eval_density(state_in)
+        self.eval_pressure_force(state_in)
+        if self.particles.has_viscosity:
+            self.eval_viscosity_force(state_in)
+        integrate_particles(self.surface, self.particles, state_in, state_out, self.particle_accel, control, dt)
+
+    def lists_are_stale(self, state: State) -> bool:
+        """Whether some pair may have come within h since the lists were built."""
+        if not (self.reuse_lists and self.lists_valid):
+            return True
+        self.max_drift.zero_()
+        wp.launch(measure_drift, dim=self.particles.particle_count, inputs=[state.particle_x, self.listed_x],
+                  outputs=[self.max_drift], device=self.surface.device)
+        return 2.0 * float(self.max_drift.numpy()[0]) >= self.neighbor_reach - self.particles.smoothing_length
+
+    def find_neighbors(self, state: State) -> None:
+        s, p = self.surface, self.particles
+        self.grid.build(state.particle_x, self.neighbor_reach)
+        wp.launch(
+            find_neighbors,
+            dim=p.particle_count,
+            inputs=[self.grid.id, state.particle_x, state.particle_face, s.face_normal, self.neighbor_reach],
+            outputs=[self.neighbor_count, self.neighbor_index, self.neighbor_overflow],
+            device=s.device,
+        )
+        if self.reuse_lists:
+            self.listed_x.assign(state.particle_x)
+            self.lists_valid = True
+        self.list_builds += 1
+
+    def eval_density(self, state: State) -> None:
+        s, p = self.surface, self.particles
+        wp.launch(
+            eval_density,
+            dim=p.particle_count,
+            inputs=[state.particle_x, p.particle_fluid, self.neighbor_count, self.neighbor_index, p.fluid_mass,
+                    p.smoothing_length, self._poly6],
+            outputs=[state.particle_rho],
+            device=s.device,
+        )
+
+    def eval_pressure_force(self, state: State) -> None:
+        s, p = self.surface, self.particles
+        wp.launch(
+            eval_pressure_force,
+            dim=p.particle_count,
+            inputs=[state.particle_x, state.particle_v, state.particle_face, p.particle_fluid, state.particle_rho,
+                    self.neighbor_count, self.neighbor_index, s.face_normal, p.fluid_mass, p.fluid_stiffness,
+                    p.fluid_rest_density, p.smoothing_length, self._spiky_grad, self.artificial_viscosity],
+            outputs=[self.particle_accel],
+            device=s.device,
+        )
+
+    def eval_viscosity_force(self, state: State) -> None:
+        s, p = self.surface, self.particles
+        wp.launch(
+            eval_viscosity_force,
+            dim=p.particle_count,
+            inputs=[state.particle_x, state.particle_v, state.particle_face, p.particle_fluid, state.particle_rho,
+                    self.neighbor_count, self.neighbor_index, s.face_normal, p.fluid_mass, p.fluid_viscosity,
+                    p.smoothing_length, self._visc_lap],
+            outputs=[self.particle_accel],
+            device=s.device,
+        )

@@ -1,0 +1,53 @@
+"""What changes during a run: particle State each step, and Control for inputs that vary in time."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import warp as wp
+
+
+@dataclass(eq=False)
+class State:
+    """Particles on the surface at one instant; every array has shape (N,).
+
+    Attributes:
+        particle_face: Face each particle lies on, int32.
+        particle_bary: Barycentric coordinates in that face, wp.vec3, each in [0, 1], sum 1.
+        particle_x: 3D position, wp.vec3 [mesh units]; always the barycentric point of the face.
+        particle_v: Velocity, wp.vec3 [mesh units/s], tangent to the particle's face.
+        particle_rho: Areal density from the last density pass, float32 [kg/m^2, relative].
+    """
+
+    particle_face: wp.array
+    particle_bary: wp.array
+    particle_x: wp.array
+    particle_v: wp.array
+    particle_rho: wp.array
+
+    @property
+    def particle_count(self) -> int:
+        return len(self.particle_face)
+
+    def clone(self) -> State:
+        return State(*(wp.clone(a) for a in self.arrays()))
+
+    def assign(self, other: State) -> None:
+        """Copies ``other`` into this state's arrays (no allocation)."""
+        for mine, theirs in zip(self.arrays(), other.arrays()):
+            mine.assign(theirs)
+
+    def arrays(self) -> tuple[wp.array, ...]:
+        return (self.particle_face, self.particle_bary, self.particle_x, self.particle_v, self.particle_rho)
+
+
+@dataclass(eq=False)
+class Control:
+    """Inputs that vary during a run, kept in device arrays so a captured step sees new values.
+
+    Attributes:
+        gravity: Gravity in the model's own frame, shape (1,), wp.vec3 [mesh units/s^2]. It
+            turns when the model rotates in the world.
+    """
+
+    gravity: wp.array

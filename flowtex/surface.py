@@ -1,0 +1,212 @@
+"""The static surface the fluid lives on: built once from a mesh, never changed, on one device.
+
+This plays the part of a Model in Warp's and Newton's simulators. Particles refer to it by face
+index and barycentric coordinates; everything here is read-only during a run.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from flowtex.mesh_io import MeshData
+
+mat32 = wp.types.matrix(shape=(3, 2), dtype=wp.float32)
+
+# A face whose area is below this fraction of (bounding-box diagonal)^2 carries no fluid: it is
+# left out of the adjacency, so particles walk straight past it (the capsule's 200 pole slivers).
+DEGENERATE_AREA_FRACTION = 1.0e-12
+
+
+@dataclass(frozen=True)
+class SurfaceStats:
+    """Counts that describe the topology, reported with every bake."""
+
+    face_count: int
+    point_count: int
+    degenerate_face_count: int
+    border_edge_count: int
+    nonmanifold_edge_count: int
+    seam_edge_count: int
+    component_count: int
+    area: float
+    diagonal: float
+
+
+@dataclass(frozen=True, eq=False)
+class Surface:
+    """A triangle mesh with the per-face geometry and adjacency that surface SPH needs.
+
+    Attributes:
+        device: The Warp device every array lives on.
+        points: Welded vertex positions, shape (V,), wp.vec3 [mesh units].
+        faces: Vertex indices per face, shape (F,), wp.vec3i.
+        face_normal: Unit normal per face, shape (F,), wp.vec3; zero for degenerate faces.
+        face_bary_grad: Per face, rows are the surface gradients of the three barycentric
+            coordinates, shape (F,), wp.mat33 [1/mesh units]. ``face_bary_grad[f] @ d`` turns a
+            tangent displacement d into the change of barycentrics.
+        face_adjacent: Per face and corner k, the face across the edge opposite corner k, or -1
+            where that edge is an open border (a wall), shape (F,), wp.vec3i. Seams in UV are
+            not borders: adjacency is topological, over welded positions.
+        face_jacobian: Per face the Jacobian J = [dP/du dP/dv] of the bake UV map, shape (F,),
+            mat32 [mesh units per UV unit]; zero where the UV triangle is degenerate.
+        face_metric: Per face the metric G = J^T J, shape (F,), wp.mat22.
+        face_area: Area per face, shape (F,), float32 [mesh units^2].
+        stats: Topology counts.
+        bounds: (lower, upper) corners of the bounding box, each shape (3,), float64.
+    """
+
+    device: wp.context.Device
+    points: wp.array
+    faces: wp.array
+    face_normal: wp.array
+    face_bary_grad: wp.array
+    face_adjacent: wp.array
+    face_jacobian: wp.array
+    face_metric: wp.array
+    face_area: wp.array
+    stats: SurfaceStats
+    bounds: tuple[np.ndarray, np.ndarray]
+    host_points: np.ndarray
+    host_faces: np.ndarray
+    host_face_normal: np.ndarray
+    host_face_area: np.ndarray
+    host_face_uvs: np.ndarray
+
+    mat32 = mat32
+
+    @staticmethod
+    def from_mesh(mesh: MeshData, *, device=None) -> Surface:
+        """Builds the surface of ``mesh`` on ``device`` (default: Warp's current device)."""
+        device = wp.get_device(device)
+        points = np.asarray(mesh.points, dtype=np.float64)
+        faces = np.asarray(mesh.faces, dtype=np.int64)
+        corners = points[faces]
+        edge1 = corners[:, 1] - corners[:, 0]
+        edge2 = corners[:, 2] - corners[:, 0]
+        cross = np.cross(edge1, edge2)
+        double_area = np.linalg.norm(cross, axis=1)
+        lower, upper = points.min(axis=0), points.max(axis=0)
+        diagonal = float(np.linalg.norm(upper - lower))
+        degenerate = double_area <= 2.0 * DEGENERATE_AREA_FRACTION * diagonal**2
+        normal = np.zeros_like(cross)
+        normal[~degenerate] = cross[~degenerate] / double_area[~degenerate, None]
+
+        adjacent, edge_counts = _face_adjacency(faces, degenerate)
+        seams = _seam_edge_count(faces, adjacent, np.asarray(mesh.face_uvs))
+        bary_grad = _barycentric_gradients(corners, normal, double_area, degenerate)
+        jacobian = _uv_jacobians(corners, np.asarray(mesh.face_uvs, dtype=np.float64))
+        metric = np.einsum("fki,fkj->fij", jacobian, jacobian)
+
+        stats = SurfaceStats(
+            face_count=len(faces),
+            point_count=len(points),
+            degenerate_face_count=int(degenerate.sum()),
+            border_edge_count=int(edge_counts["border"]),
+            nonmanifold_edge_count=int(edge_counts["nonmanifold"]),
+            seam_edge_count=seams,
+            component_count=_component_count(adjacent, degenerate),
+            area=float(0.5 * double_area.sum()),
+            diagonal=diagonal,
+        )
+        return Surface(
+            device=device,
+            points=wp.array(points, dtype=wp.vec3, device=device),
+            faces=wp.array(faces.astype(np.int32), dtype=wp.vec3i, device=device),
+            face_normal=wp.array(normal, dtype=wp.vec3, device=device),
+            face_bary_grad=wp.array(bary_grad, dtype=wp.mat33, device=device),
+            face_adjacent=wp.array(adjacent, dtype=wp.vec3i, device=device),
+            face_jacobian=wp.array(jacobian, dtype=mat32, device=device),
+            face_metric=wp.array(metric, dtype=wp.mat22, device=device),
+            face_area=wp.array(0.5 * double_area, dtype=wp.float32, device=device),
+            stats=stats,
+            bounds=(lower, upper),
+            host_points=points,
+            host_faces=faces,
+            host_face_normal=normal,
+            host_face_area=0.5 * double_area,
+            host_face_uvs=np.asarray(mesh.face_uvs, dtype=np.float64),
+        )
+
+    @functools.cached_property
+    def walkable_faces(self) -> np.ndarray:
+        """Indices of the faces that can carry fluid (non-degenerate), shape (W,), int64."""
+        return np.flatnonzero(np.any(self.host_face_normal != 0.0, axis=1))
+
+
+def _face_adjacency(faces: np.ndarray, degenerate: np.ndarray) -> tuple[np.ndarray, dict]:
+    """Neighbour across the edge opposite each corner; -1 at borders and non-manifold edges.
+
+    An edge used by exactly two walkable faces links them. An edge of one face is an open
+    border. An edge of three or more faces (non-manifold) is treated as a wall: there is no
+    single surface to continue on.
+    """
+    face_count = len(faces)
+    adjacent = np.full((face_count, 3), -1, dtype=np.int32)
+    live = np.flatnonzero(~degenerate)
+    # edge opposite corner k joins corners k+1 and k+2
+    ends_a = faces[live][:, [1, 2, 0]].reshape(-1)
+    ends_b = faces[live][:, [2, 0, 1]].reshape(-1)
+    owner = np.repeat(live, 3)
+    corner = np.tile(np.arange(3), len(live))
+    key = np.minimum(ends_a, ends_b) * (faces.max() + 1) + np.maximum(ends_a, ends_b)
+    order = np.argsort(key, kind="stable")
+    key, owner, corner = key[order], owner[order], corner[order]
+    _, start, count = np.unique(key, return_index=True, return_counts=True)
+    pairs = start[count == 2]
+    adjacent[owner[pairs], corner[pairs]] = owner[pairs + 1]
+    adjacent[owner[pairs + 1], corner[pairs + 1]] = owner[pairs]
+    return adjacent, {"border": int((count == 1).sum()), "nonmanifold": int((count > 2).sum())}
+
+
+def _seam_edge_count(faces: np.ndarray, adjacent: np.ndarray, face_uvs: np.ndarray) -> int:
+    """Number of interior edges whose two faces give a shared vertex different UVs."""
+    seams = 0
+    for k in range(3):
+        face = np.flatnonzero(adjacent[:, k] > np.arange(len(faces)))
+        other = adjacent[face, k]
+        differs = np.zeros(len(face), dtype=bool)
+        for end in ((k + 1) % 3, (k + 2) % 3):
+            other_corner = np.argmax(faces[other] == faces[face, end][:, None], axis=1)
+            gap = face_uvs[face, end] - face_uvs[other, other_corner]
+            differs |= np.any(np.abs(gap) > 1.0e-6, axis=1)
+        seams += int(differs.sum())
+    return seams
+
+
+def _barycentric_gradients(corners, normal, double_area, degenerate) -> np.ndarray:
+    """Rows grad(b_k) = n x (edge opposite k) / (2A): the change of b_k per unit tangent step."""
+    grads = np.zeros((len(corners), 3, 3))
+    live = ~degenerate
+    for k in range(3):
+        edge = corners[live, (k + 2) % 3] - corners[live, (k + 1) % 3]
+        grads[live, k] = np.cross(normal[live], edge) / double_area[live, None]
+    return grads
+
+
+def _uv_jacobians(corners: np.ndarray, face_uvs: np.ndarray) -> np.ndarray:
+    """J = dP/d(u,v) per face from the 3D edges and the UV edges, shape (F, 3, 2)."""
+    edges_3d = np.stack([corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]], axis=2)
+    edges_uv = np.stack([face_uvs[:, 1] - face_uvs[:, 0], face_uvs[:, 2] - face_uvs[:, 0]], axis=2)
+    det = np.linalg.det(edges_uv)
+    jacobian = np.zeros((len(corners), 3, 2))
+    ok = np.abs(det) > 1.0e-14
+    jacobian[ok] = edges_3d[ok] @ np.linalg.inv(edges_uv[ok])
+    return jacobian
+
+
+def _component_count(adjacent: np.ndarray, degenerate: np.ndarray) -> int:
+    """Connected components of walkable faces under edge adjacency."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    face_count = len(adjacent)
+    rows, cols = np.nonzero(adjacent >= 0)
+    graph = coo_matrix(
+        (np.ones(len(rows)), (rows, adjacent[rows, cols])), shape=(face_count, face_count)
+    )
+    _, labels = connected_components(graph, directed=False)
+    return len(np.unique(labels[~degenerate]))
