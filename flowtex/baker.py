@@ -1,9 +1,8 @@
-"""Baking particles into UV textures: gather at every texel's point on the surface.
+"""Baking particles into UV textures: SPH sums at every texel's point on the surface.
 
-For each texel covered by the UV map, the baker finds the particles within the smoothing
-length of the texel's 3D point (not its UV point, so a particle next to a seam reaches texels
-on both sides of it) and sums their SPH contributions. Texels that no particle can reach are
-skipped through a coarse 3D occupancy grid, so a bake costs little where there is no fluid.
+Every texel covered by the UV map stands for a 3D point on the surface. The baker sums the
+SPH contributions of the particles within a smoothing length of that point, in 3D, not in UV,
+so a particle next to a seam reaches the texels on both sides of it and seams don't show.
 
 Maps, per frame (the ``maps`` option picks which are written):
 - color: RGBA, sRGB. RGB is the dye mixed by each fluid's share at the texel, alpha the coverage.
@@ -21,7 +20,7 @@ import math
 import numpy as np
 import warp as wp
 
-from flowtex.images import linear_to_srgb, srgb_to_linear, to_8bit
+from flowtex.images import linear_to_srgb8, srgb_to_linear, to_8bit
 from flowtex.mesh_io import MeshData
 from flowtex.particles import ParticleModel
 from flowtex.scene import Scene
@@ -36,8 +35,6 @@ from flowtex.texels import TexelMap
 # rises smoothly between these fractions, so a lone particle leaves a faint mark and a film a
 # solid one with a soft edge about one smoothing length wide.
 COVERAGE_EDGE = (0.15, 0.6)
-# The occupancy grid has at most this many cells along its longest side.
-MAX_OCCUPANCY_CELLS = 256
 
 
 @wp.kernel
@@ -59,30 +56,8 @@ def eval_texel_points(
 
 
 @wp.kernel
-def mark_occupied_cells(
-    particle_x: wp.array(dtype=wp.vec3),
-    origin: wp.vec3,
-    inv_cell: float,
-    occupied: wp.array3d(dtype=wp.uint8),
-):
-    """Marks the occupancy cell of each particle and its 26 neighbours."""
-    x = (particle_x[wp.tid()] - origin) * inv_cell
-    ci, cj, ck = int(x[0]), int(x[1]), int(x[2])
-    for di in range(-1, 2):
-        for dj in range(-1, 2):
-            for dk in range(-1, 2):
-                i = wp.clamp(ci + di, 0, occupied.shape[0] - 1)
-                j = wp.clamp(cj + dj, 0, occupied.shape[1] - 1)
-                k = wp.clamp(ck + dk, 0, occupied.shape[2] - 1)
-                occupied[i, j, k] = wp.uint8(1)
-
-
-@wp.kernel
-def gather_particles_at_texels(
-    grid: wp.uint64,
-    occupied: wp.array3d(dtype=wp.uint8),
-    origin: wp.vec3,
-    inv_cell: float,
+def splat_particles_to_texels(
+    texel_grid: wp.uint64,
     texel_x: wp.array(dtype=wp.vec3),
     texel_normal: wp.array(dtype=wp.vec3),
     particle_x: wp.array(dtype=wp.vec3),
@@ -99,35 +74,29 @@ def gather_particles_at_texels(
     texel_fluid_fraction: wp.array2d(dtype=float),
     texel_velocity: wp.array(dtype=wp.vec3),
 ):
-    """Fluid fraction :math:`\\phi(x) = \\sum_j (m_j / \\rho_{0,j}) W_{poly6}(|x - x_j|)` at each
-    texel's point, split by fluid when ``per_fluid``, with the fraction-weighted velocity when
-    ``with_velocity``."""
-    t = wp.tid()
-    x = texel_x[t]
-    fraction = float(0.0)
-    velocity = wp.vec3(0.0)
-    if per_fluid:
-        for f in range(texel_fluid_fraction.shape[1]):
-            texel_fluid_fraction[t, f] = 0.0
-    cell = (x - origin) * inv_cell
-    i = wp.clamp(int(cell[0]), 0, occupied.shape[0] - 1)
-    j = wp.clamp(int(cell[1]), 0, occupied.shape[1] - 1)
-    k = wp.clamp(int(cell[2]), 0, occupied.shape[2] - 1)
-    if occupied[i, j, k] != wp.uint8(0):
-        n = texel_normal[t]
-        for p in wp.hash_grid_query(grid, x, radius):
-            r = wp.length(x - particle_x[p])
-            if r < radius and wp.dot(n, face_normal[particle_face[p]]) >= FACING_COS:
-                fluid = particle_fluid[p]
-                w = fluid_volume[fluid] * w_poly6(r, radius, poly6)
-                fraction += w
-                if per_fluid:
-                    texel_fluid_fraction[t, fluid] = texel_fluid_fraction[t, fluid] + w
-                if with_velocity:
-                    velocity += w * particle_v[p]
-    texel_fraction[t] = fraction
-    if with_velocity:
-        texel_velocity[t] = velocity
+    """Fluid fraction :math:`\\phi(x_t) = \\sum_j (m_j / \\rho_{0,j}) W_{poly6}(|x_t - x_j|)` at each
+    texel's point x_t, split by fluid when ``per_fluid``, with the fraction-weighted velocity
+    when ``with_velocity``.
+
+    The sum runs from the particles' side: texel points never move, so they sit in a hash
+    grid built once, and each particle adds itself to the texels within its reach. That is one
+    grid query per particle rather than one per texel.
+    """
+    p = wp.tid()
+    x = particle_x[p]
+    n = face_normal[particle_face[p]]
+    fluid = particle_fluid[p]
+    volume = fluid_volume[fluid]
+    v = particle_v[p]
+    for t in wp.hash_grid_query(texel_grid, x, radius):
+        r = wp.length(texel_x[t] - x)
+        if r < radius and wp.dot(n, texel_normal[t]) >= FACING_COS:
+            w = volume * w_poly6(r, radius, poly6)
+            wp.atomic_add(texel_fraction, t, w)
+            if per_fluid:
+                wp.atomic_add(texel_fluid_fraction, t, fluid, w)
+            if with_velocity:
+                wp.atomic_add(texel_velocity, t, w * v)
 
 
 def smoothstep(edge0: float, edge1: float, x: np.ndarray) -> np.ndarray:
@@ -166,6 +135,11 @@ class Baker:
                           texel_map.texel_bary],
                   outputs=[self.texel_x, self.texel_normal], device=device)
         self.covered = covered.numpy()
+        # each image texel shows the covered texel it pads from, or the zero row K beyond the padding
+        position = np.full(texel_map.width * texel_map.height, self.texel_count, dtype=np.int64)
+        position[self.covered] = np.arange(self.texel_count)
+        source = texel_map.pad_source
+        self._image_source = np.where(source >= 0, position[np.maximum(source, 0)], self.texel_count)
 
         self.radius = particles.smoothing_length
         self._poly6 = poly6_constant(self.radius)
@@ -173,14 +147,9 @@ class Baker:
         self.with_velocity = "flow" in self.maps
         self.fluid_volume = wp.array(particles.host_fluid["mass"] / particles.host_fluid["rest_density"],
                                      dtype=wp.float32, device=device)
-        lower, upper = surface.bounds
-        extent = np.maximum(upper - lower, 1e-9) + 2.0 * self.radius
-        cell = max(self.radius, float(extent.max()) / MAX_OCCUPANCY_CELLS)
-        self._origin = wp.vec3(*(lower - self.radius))
-        self._inv_cell = 1.0 / cell
-        self.occupied = wp.zeros(tuple(int(math.ceil(e / cell)) + 1 for e in extent), dtype=wp.uint8, device=device)
-        dim = int(min(128, max(8, round(particles.particle_count ** (1.0 / 3.0)))))
-        self.grid = wp.HashGrid(dim, dim, dim, device=device)
+        # texel points are static: one grid over them serves every frame
+        self.texel_grid = wp.HashGrid(128, 128, 128, device=device)
+        self.texel_grid.build(self.texel_x, 0.5 * self.radius)
         self.texel_fraction = wp.zeros(self.texel_count, dtype=wp.float32, device=device)
         self.texel_fluid_fraction = wp.zeros((self.texel_count, particles.fluid_count) if self.per_fluid else (1, 1),
                                              dtype=wp.float32, device=device)
@@ -188,6 +157,9 @@ class Baker:
         self.flow_uv_of_velocity = self._flow_frames(texel_map) if self.with_velocity else None
         self.base_color = _base_colors(mesh, texel_map, self.covered) if "composite" in self.maps else None
 
+        self.base_color8 = linear_to_srgb8(self.base_color) if self.base_color is not None else None
+        self._buffers: dict[str, np.ndarray] = {}
+        self._last_active = np.zeros(0, dtype=np.int64)
         self.stain = np.zeros((self.texel_count, 4), dtype=np.float32) if "stain" in self.maps else None
         self.wetness = np.zeros(self.texel_count, dtype=np.float32) if "wetness" in self.maps else None
         self.speed_reference = particles.terminal_speed
@@ -196,17 +168,14 @@ class Baker:
     def gather(self, state: State) -> None:
         """Sums the particles of ``state`` at every covered texel (on the device)."""
         device = self.surface.device
-        self.occupied.zero_()
-        wp.launch(mark_occupied_cells, dim=self.particles.particle_count,
-                  inputs=[state.particle_x, self._origin, self._inv_cell], outputs=[self.occupied], device=device)
-        self.grid.build(state.particle_x, self.radius)
+        for accumulator in (self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity):
+            accumulator.zero_()
         wp.launch(
-            gather_particles_at_texels,
-            dim=self.texel_count,
-            inputs=[self.grid.id, self.occupied, self._origin, self._inv_cell, self.texel_x, self.texel_normal,
-                    state.particle_x, state.particle_v, state.particle_face, self.particles.particle_fluid,
-                    self.surface.face_normal, self.fluid_volume, self.radius, self._poly6, int(self.per_fluid),
-                    int(self.with_velocity)],
+            splat_particles_to_texels,
+            dim=self.particles.particle_count,
+            inputs=[self.texel_grid.id, self.texel_x, self.texel_normal, state.particle_x, state.particle_v,
+                    state.particle_face, self.particles.particle_fluid, self.surface.face_normal, self.fluid_volume,
+                    self.radius, self._poly6, int(self.per_fluid), int(self.with_velocity)],
             outputs=[self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity],
             device=device,
         )
@@ -214,48 +183,76 @@ class Baker:
     def bake(self, state: State) -> dict[str, np.ndarray]:
         """The maps of one frame, as 8-bit images keyed by file stem ("color", "mask_paint", ...).
 
-        Stain and wetness accumulate: call once per frame, in order.
+        Stain and wetness accumulate: call once per frame, in order. Colour work is done only
+        on the texels the fluid reaches this frame; the rest keep their 8-bit values.
         """
         self.gather(state)
         fraction = self.texel_fraction.numpy()
-        alpha = smoothstep(*COVERAGE_EDGE, fraction).astype(np.float32)
+        active = np.flatnonzero(fraction > COVERAGE_EDGE[0])
+        alpha = smoothstep(*COVERAGE_EDGE, fraction[active]).astype(np.float32)
+        shares = self.texel_fluid_fraction.numpy()[active] if self.per_fluid else None
         if self.per_fluid:
-            shares = self.texel_fluid_fraction.numpy()
-            total = shares.sum(axis=1, keepdims=True)
-            dye = (shares / np.maximum(total, 1e-20)) @ self.fluid_colors
-            dye[total[:, 0] <= 0.0] = 0.0
+            dye = (shares / shares.sum(axis=1, keepdims=True)) @ self.fluid_colors
         else:
-            dye = np.broadcast_to(self.fluid_colors[0], (self.texel_count, 3))
+            dye = np.broadcast_to(self.fluid_colors[0], (len(active), 3))
         maps: dict[str, np.ndarray] = {}
         if "color" in self.maps:
-            maps["color"] = self._image(np.concatenate([linear_to_srgb(dye * (alpha[:, None] > 0)), alpha[:, None]], 1))
+            color = self._frame_buffer("color", 4)
+            color[self._last_active] = 0
+            color[active, :3] = linear_to_srgb8(dye)
+            color[active, 3] = to_8bit(alpha)
+            maps["color"] = self._image(color)
         if self.stain is not None:
             # the stain takes the colour of the fluid passing over it, and keeps its strongest mark
             blend = alpha[:, None]
-            self.stain[:, :3] = self.stain[:, :3] * (1.0 - blend) + dye * blend
-            self.stain[:, 3] = np.maximum(self.stain[:, 3], alpha)
-            maps["stain"] = self._image(np.concatenate([linear_to_srgb(self.stain[:, :3]), self.stain[:, 3:]], 1))
+            self.stain[active, :3] = self.stain[active, :3] * (1.0 - blend) + dye * blend
+            self.stain[active, 3] = np.maximum(self.stain[active, 3], alpha)
+            stain = self._frame_buffer("stain", 4)
+            stain[active, :3] = linear_to_srgb8(self.stain[active, :3])
+            stain[active, 3] = to_8bit(self.stain[active, 3])
+            maps["stain"] = self._image(stain)
         if self.wetness is not None:
-            self.wetness = np.maximum(alpha, self.wetness * math.exp(-self.frame_dt / self.dry_time))
-            maps["wetness"] = self._image(self.wetness)
+            self.wetness *= math.exp(-self.frame_dt / self.dry_time)
+            self.wetness[active] = np.maximum(self.wetness[active], alpha)
+            maps["wetness"] = self._image(to_8bit(self.wetness))
         if "mask" in self.maps:
             for f, name in enumerate(self.fluid_names):
-                share = smoothstep(*COVERAGE_EDGE, shares[:, f]) if self.per_fluid else alpha
-                maps[f"mask_{name}"] = self._image(share)
+                mask = np.zeros(self.texel_count, dtype=np.uint8)
+                mask[active] = to_8bit(smoothstep(*COVERAGE_EDGE, shares[:, f]) if self.per_fluid else alpha)
+                maps[f"mask_{name}"] = self._image(mask)
         if self.with_velocity:
-            maps["flow"] = self._image(self._flow_colors(fraction))
+            flow = np.empty((self.texel_count, 3), dtype=np.uint8)
+            flow[:] = (128, 128, 0)
+            flow[active] = to_8bit(self._flow_colors(active, fraction[active]))
+            maps["flow"] = self._image(flow)
         if self.base_color is not None:
-            mixed = dye * alpha[:, None] + self.base_color * (1.0 - alpha[:, None])
-            maps["composite"] = self._image(linear_to_srgb(mixed))
+            composite = self._frame_buffer("composite", 3)
+            composite[self._last_active] = self.base_color8[self._last_active]
+            mixed = dye * alpha[:, None] + self.base_color[active] * (1.0 - alpha[:, None])
+            composite[active] = linear_to_srgb8(mixed)
+            maps["composite"] = self._image(composite)
+        self._last_active = active
         return maps
 
+    def _frame_buffer(self, name: str, channels: int) -> np.ndarray:
+        """The 8-bit per-texel buffer of a map, kept between frames so unchanged texels cost nothing."""
+        if name not in self._buffers:
+            buffer = np.zeros((self.texel_count, channels), dtype=np.uint8)
+            if name == "composite":
+                buffer[:] = self.base_color8
+            self._buffers[name] = buffer
+        return self._buffers[name]
+
     def _image(self, texel_values: np.ndarray) -> np.ndarray:
-        """Scatters per-texel values into a padded 8-bit image of shape (H, W) or (H, W, C)."""
+        """Lays 8-bit per-texel values (K,) or (K, C) out as a padded image (H, W) or (H, W, C)."""
         tm = self.texel_map
-        channels = texel_values.shape[1:] if texel_values.ndim > 1 else ()
-        image = np.zeros((tm.height * tm.width, *channels), dtype=np.float32)
-        image[self.covered] = texel_values
-        return to_8bit(tm.pad(image.reshape(tm.height, tm.width, *channels)))
+        channels = texel_values.shape[1:]
+        if channels == (4,):
+            # one 32-bit gather per texel instead of four byte gathers
+            packed = np.append(np.ascontiguousarray(texel_values).view(np.uint32)[:, 0], np.uint32(0))
+            return packed[self._image_source].view(np.uint8).reshape(tm.height, tm.width, 4)
+        padded = np.concatenate([texel_values, np.zeros((1, *channels), dtype=np.uint8)])
+        return padded[self._image_source].reshape(tm.height, tm.width, *channels)
 
     def _flow_frames(self, texel_map: TexelMap) -> np.ndarray:
         """Per covered texel, the 2x3 map J^+ = G^-1 J^T from a 3D velocity to a UV velocity."""
@@ -268,9 +265,10 @@ class Baker:
         inverse[ok] = np.linalg.inv(metric[ok])
         return np.einsum("nij,nkj->nik", inverse, jacobian).astype(np.float32)
 
-    def _flow_colors(self, fraction: np.ndarray) -> np.ndarray:
-        velocity = self.texel_velocity.numpy() / np.maximum(fraction, 1e-20)[:, None]
-        uv_velocity = np.einsum("nik,nk->ni", self.flow_uv_of_velocity, velocity)
+    def _flow_colors(self, active: np.ndarray, fraction: np.ndarray) -> np.ndarray:
+        """Flow-map colours (RG direction and speed, B zero) of the ``active`` texels, in [0, 1]."""
+        velocity = self.texel_velocity.numpy()[active] / fraction[:, None]
+        uv_velocity = np.einsum("nik,nk->ni", self.flow_uv_of_velocity[active], velocity)
         uv_speed = np.linalg.norm(uv_velocity, axis=1, keepdims=True)
         speed = np.linalg.norm(velocity, axis=1, keepdims=True)
         strength = np.clip(speed / self.speed_reference, 0.0, 1.0)

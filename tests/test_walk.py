@@ -1,0 +1,422 @@
+"""walk_on_surface: a force-free point follows a geodesic at constant speed, seams are invisible,
+open borders are slip walls, and no walk ever leaves the surface."""
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import numpy as np
+import pytest
+import warp as wp
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from flowtex.mesh_io import load_mesh
+from flowtex.primitives import plane, uv_sphere
+from flowtex.solvers.walk import SurfaceWalker, point_on_face, walk_on_surface
+from flowtex.surface import Surface
+
+
+@wp.kernel
+def walk_in_steps(
+    points: wp.array(dtype=wp.vec3),
+    faces: wp.array(dtype=wp.vec3i),
+    face_bary_grad: wp.array(dtype=wp.mat33),
+    face_adjacent: wp.array(dtype=wp.vec3i),
+    start_face: wp.array(dtype=wp.int32),
+    start_bary: wp.array(dtype=wp.vec3),
+    start_v: wp.array(dtype=wp.vec3),
+    dt: float,
+    path_face: wp.array2d(dtype=wp.int32),
+    path_bary: wp.array2d(dtype=wp.vec3),
+    path_x: wp.array2d(dtype=wp.vec3),
+    path_v: wp.array2d(dtype=wp.vec3),
+):
+    """Walks each point force-free, ``path_face.shape[1]`` steps of displacement v dt, recording
+    where it is after every step."""
+    i = wp.tid()
+    walker = SurfaceWalker()
+    walker.face = start_face[i]
+    walker.bary = start_bary[i]
+    walker.velocity = start_v[i]
+    for step in range(path_face.shape[1]):
+        walker.displacement = walker.velocity * dt
+        walker = walk_on_surface(points, faces, face_bary_grad, face_adjacent, walker)
+        path_face[i, step] = walker.face
+        path_bary[i, step] = walker.bary
+        path_x[i, step] = point_on_face(points, faces[walker.face], walker.bary)
+        path_v[i, step] = walker.velocity
+
+
+class Path(NamedTuple):
+    """Walked paths of N points over S steps: face (N, S), bary (N, S, 3), x (N, S, 3), v (N, S, 3);
+    x0 (N, 3) and v0 (N, 3) are where each started and its starting velocity."""
+
+    face: np.ndarray
+    bary: np.ndarray
+    x: np.ndarray
+    v: np.ndarray
+    x0: np.ndarray
+    v0: np.ndarray
+
+
+def walk_paths(surface: Surface, face, bary, velocity, dt: float, steps: int) -> Path:
+    face = np.asarray(face, dtype=np.int32)
+    bary = np.asarray(bary, dtype=np.float64)
+    velocity = np.asarray(velocity, dtype=np.float64)
+    device = surface.device
+    shape = (len(face), steps)
+    path_face = wp.zeros(shape, dtype=wp.int32, device=device)
+    path_bary = wp.zeros(shape, dtype=wp.vec3, device=device)
+    path_x = wp.zeros(shape, dtype=wp.vec3, device=device)
+    path_v = wp.zeros(shape, dtype=wp.vec3, device=device)
+    wp.launch(
+        walk_in_steps,
+        dim=len(face),
+        inputs=[surface.points, surface.faces, surface.face_bary_grad, surface.face_adjacent,
+                wp.array(face, dtype=wp.int32, device=device), wp.array(bary, dtype=wp.vec3, device=device),
+                wp.array(velocity, dtype=wp.vec3, device=device), dt],
+        outputs=[path_face, path_bary, path_x, path_v],
+        device=device,
+    )
+    return Path(path_face.numpy(), path_bary.numpy(), path_x.numpy(), path_v.numpy(),
+                points_at(surface, face, bary), velocity)
+
+
+def points_at(surface: Surface, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    return np.einsum("...k,...kd->...d", bary, surface.host_points[surface.host_faces[face]])
+
+
+def unit(vectors: np.ndarray) -> np.ndarray:
+    return vectors / np.linalg.norm(vectors, axis=-1, keepdims=True)
+
+
+def angle_degrees(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    cos = np.einsum("...d,...d->...", unit(a), unit(b))
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def assert_valid_points_on_surface(surface: Surface, path: Path) -> None:
+    """Every recorded point has a walkable face, valid barycentrics, x at those barycentrics and
+    a velocity in its face's plane."""
+    face_count = surface.stats.face_count
+    assert path.face.min() >= 0 and path.face.max() < face_count
+    assert np.isin(path.face, surface.walkable_faces).all(), "a walk entered a degenerate face"
+    assert np.isfinite(path.bary).all() and np.isfinite(path.x).all() and np.isfinite(path.v).all()
+    assert path.bary.min() >= -1e-6
+    np.testing.assert_allclose(path.bary.sum(axis=-1), 1.0, atol=1e-5)
+    np.testing.assert_allclose(path.x, points_at(surface, path.face, path.bary), atol=1e-5 * surface.stats.diagonal)
+    normal_part = np.abs(np.einsum("nsd,nsd->ns", path.v, surface.host_face_normal[path.face]))
+    assert np.all(normal_part <= 1e-5 * np.linalg.norm(path.v, axis=-1) + 1e-12)
+
+
+def random_tangent_starts(surface: Surface, count: int, rng: np.random.Generator):
+    """Random points on walkable faces with random unit velocities in their faces' planes."""
+    face = rng.choice(surface.walkable_faces, size=count)
+    bary = rng.dirichlet([2.0, 2.0, 2.0], size=count)
+    normal = surface.host_face_normal[face]
+    direction = rng.normal(size=(count, 3))
+    direction -= np.einsum("nd,nd->n", direction, normal)[:, None] * normal
+    return face, bary, unit(direction)
+
+
+def mean_edge_length(surface: Surface) -> float:
+    corners = surface.host_points[surface.host_faces[surface.walkable_faces]]
+    return float(np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=-1).mean())
+
+
+@functools.cache
+def sphere_surface(segments: int, rings: int, device: str) -> Surface:
+    return Surface.from_mesh(uv_sphere(1.0, segments=segments, rings=rings), device=device)
+
+
+@functools.cache
+def shared_surface(folder, name: str, device: str) -> Surface:
+    return Surface.from_mesh(load_mesh(folder / name), device=device)
+
+
+# --- geodesics on the sphere -------------------------------------------------------------------
+
+# Starts as (polar angle from +Y, azimuth, heading from east towards north), in degrees: points
+# at many latitudes, on great circles of many tilts, none running along a mesh line or through
+# a pole vertex.
+SPHERE_STARTS = [
+    (61.0, 33.0, 21.0),
+    (101.0, 203.0, 67.0),
+    (47.0, 351.0, -41.0),
+    (118.0, 92.0, 131.0),
+    (83.0, 11.0, 58.0),
+    (33.0, 251.0, -103.0),
+    (74.0, 157.0, 12.0),
+    (139.0, 305.0, -152.0),
+]
+# One revolution of a unit circle in steps much shorter than the faces (about 0.1 across on the
+# 64 x 32 sphere), so each path crosses a few hundred edges.
+REVOLUTION_STEPS = 1256
+# Measured on the 64 x 32 sphere with SPHERE_STARTS: at most 0.019 off the great circle's plane
+# and 0.019 from the start after one revolution; on 128 x 64 at most 0.0040 and 0.0039.
+# A geodesic of the inscribed polyhedron bends at every vertex's angle defect; paths passing
+# close to the high-valence pole vertices bend most.
+GREAT_CIRCLE_DEVIATION_64 = 0.04
+RETURN_DISTANCE_64 = 0.04
+
+
+def locate_on_sphere(surface: Surface, directions: np.ndarray):
+    """Face and barycentrics where rays from the centre along ``directions`` meet the surface."""
+    corners = surface.host_points[surface.host_faces]
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
+    faces, barys = [], []
+    for d in directions:
+        # Cramer's rule for t d = a + u (b - a) + v (c - a), every face at once
+        e1, e2 = b - a, c - a
+        p = np.cross(d, e2)
+        det = np.einsum("fd,fd->f", e1, p)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.einsum("fd,fd->f", -a, p) / det
+            q = np.cross(-a, e1)
+            v = (q @ d) / det
+            t = np.einsum("fd,fd->f", e2, q) / det
+        hit = np.flatnonzero((u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (np.abs(det) > 0))
+        assert len(hit) >= 1, "a ray from the centre missed the sphere"
+        f = hit[0]
+        faces.append(f)
+        barys.append([1.0 - u[f] - v[f], u[f], v[f]])
+    return np.array(faces), np.array(barys)
+
+
+def sphere_starts(surface: Surface):
+    """Faces, barycentrics and unit velocities in the face planes for SPHERE_STARTS."""
+    polar, azimuth, heading = np.radians(np.array(SPHERE_STARTS)).T
+    # the primitive's parametrisation: x = sin(t) cos(p), y = cos(t), z = -sin(t) sin(p)
+    position = np.stack([np.sin(polar) * np.cos(azimuth), np.cos(polar), -np.sin(polar) * np.sin(azimuth)], axis=1)
+    east = np.stack([-np.sin(azimuth), np.zeros_like(azimuth), -np.cos(azimuth)], axis=1)
+    north = np.stack([-np.cos(polar) * np.cos(azimuth), np.sin(polar), np.cos(polar) * np.sin(azimuth)], axis=1)
+    direction = np.cos(heading)[:, None] * east + np.sin(heading)[:, None] * north
+    face, bary = locate_on_sphere(surface, position)
+    normal = surface.host_face_normal[face]
+    direction -= np.einsum("nd,nd->n", direction, normal)[:, None] * normal
+    return face, bary, unit(direction)
+
+
+def walk_one_revolution(surface: Surface) -> Path:
+    face, bary, velocity = sphere_starts(surface)
+    return walk_paths(surface, face, bary, velocity, 2.0 * np.pi / REVOLUTION_STEPS, REVOLUTION_STEPS)
+
+
+def great_circle_deviation(path: Path) -> np.ndarray:
+    """Per path, the largest distance from the plane through the centre spanned by x0 and v0."""
+    plane_normal = unit(np.cross(path.x0, path.v0))
+    return np.abs(np.einsum("nsd,nd->ns", path.x, plane_normal)).max(axis=1)
+
+
+def test_free_particle_on_a_sphere_keeps_its_speed_and_follows_a_great_circle(device):
+    surface = sphere_surface(64, 32, device)
+    path = walk_one_revolution(surface)
+
+    # the walks are long: each crosses the u = 0 seam meridian (z changes sign where x > 0)
+    # and a few hundred faces
+    z, x = path.x[..., 2], path.x[..., 0]
+    crosses_seam = np.any((np.sign(z[:, 1:]) != np.sign(z[:, :-1])) & (x[:, 1:] > 0), axis=1)
+    assert crosses_seam.all()
+    assert min(len(np.unique(f)) for f in path.face) > 100
+
+    speed = np.linalg.norm(path.v, axis=-1)
+    np.testing.assert_allclose(speed, 1.0, rtol=1e-5)
+    assert great_circle_deviation(path).max() < GREAT_CIRCLE_DEVIATION_64
+    # after 2 pi r of travel it is back where it started
+    assert np.linalg.norm(path.x[:, -1] - path.x0, axis=1).max() < RETURN_DISTANCE_64
+
+
+def test_great_circle_deviation_shrinks_on_a_finer_sphere(device):
+    coarse = walk_one_revolution(sphere_surface(64, 32, device))
+    fine = walk_one_revolution(sphere_surface(128, 64, device))
+
+    deviation_coarse, deviation_fine = great_circle_deviation(coarse), great_circle_deviation(fine)
+    return_coarse = np.linalg.norm(coarse.x[:, -1] - coarse.x0, axis=1)
+    return_fine = np.linalg.norm(fine.x[:, -1] - fine.x0, axis=1)
+    # halving the faces' size cuts the error by about 4 (measured 4.8 and 4.9 on the worst
+    # path); ask for a factor of 2
+    assert deviation_fine.max() < 0.5 * deviation_coarse.max()
+    assert deviation_fine.mean() < 0.5 * deviation_coarse.mean()
+    assert return_fine.max() < 0.5 * return_coarse.max()
+    np.testing.assert_allclose(np.linalg.norm(fine.v, axis=-1), 1.0, rtol=1e-5)
+
+
+def test_walked_particle_stays_a_valid_point_of_its_face_with_a_tangent_velocity(device):
+    surface = sphere_surface(64, 32, device)
+    assert_valid_points_on_surface(surface, walk_one_revolution(surface))
+
+
+# --- UV seams --------------------------------------------------------------------------------
+
+
+def seam_edges(surface: Surface) -> np.ndarray:
+    """Rows (face, corner, neighbour) of interior edges across which the UVs of a shared vertex
+    differ; each edge once."""
+    faces, uvs = surface.host_faces, surface.host_face_uvs
+    adjacent = surface.face_adjacent.numpy()
+    rows = []
+    for k in range(3):
+        face = np.flatnonzero(adjacent[:, k] > np.arange(len(faces)))
+        other = adjacent[face, k]
+        differs = np.zeros(len(face), dtype=bool)
+        for end in ((k + 1) % 3, (k + 2) % 3):
+            other_corner = np.argmax(faces[other] == faces[face, end][:, None], axis=1)
+            differs |= np.any(np.abs(uvs[face, end] - uvs[other, other_corner]) > 1e-6, axis=1)
+        rows.append(np.stack([face[differs], np.full(differs.sum(), k), other[differs]], axis=1))
+    return np.concatenate(rows)
+
+
+def uv_islands(surface: Surface) -> np.ndarray:
+    """UV island of each face: faces joined across edges whose UVs agree, shape (F,)."""
+    face_count = surface.stats.face_count
+    adjacent = surface.face_adjacent.numpy()
+    seam = np.zeros((face_count, 3), dtype=bool)
+    for face, corner, other in seam_edges(surface):
+        seam[face, corner] = True
+        seam[other, np.flatnonzero(adjacent[other] == face)[0]] = True
+    rows, corners = np.nonzero((adjacent >= 0) & ~seam)
+    graph = coo_matrix((np.ones(len(rows)), (rows, adjacent[rows, corners])), shape=(face_count, face_count))
+    return connected_components(graph, directed=False)[1]
+
+
+def launches_across(surface: Surface, edges: np.ndarray, slant_degrees: float = 17.0):
+    """Starts on the face of each edge, 0.1 of the way in from it, heading out through it at
+    ``slant_degrees`` from its normal."""
+    face, corner = edges[:, 0], edges[:, 1]
+    points, faces = surface.host_points, surface.host_faces
+    a = points[faces[face, (corner + 1) % 3]]
+    b = points[faces[face, (corner + 2) % 3]]
+    opposite = points[faces[face, corner]]
+    along = unit(b - a)
+    inward = opposite - a
+    inward = unit(inward - np.einsum("nd,nd->n", inward, along)[:, None] * along)
+    bary = np.full((len(face), 3), 0.45)
+    bary[np.arange(len(face)), corner] = 0.1
+    slant = np.radians(slant_degrees)
+    return face, bary, -np.cos(slant) * inward + np.sin(slant) * along
+
+
+def test_walker_launched_across_a_uv_seam_continues_smoothly_onto_the_other_island(device, shared_meshes):
+    surface = shared_surface(shared_meshes, "spot_triangulated.obj", device)
+    edges = seam_edges(surface)
+    assert len(edges) == surface.stats.seam_edge_count > 0
+    island = uv_islands(surface)
+    edge_length = mean_edge_length(surface)
+    face, bary, velocity = launches_across(surface, edges)
+    # steps of 1/20 of an edge for three edge lengths
+    path = walk_paths(surface, face, bary, velocity, 0.05 * edge_length, 60)
+
+    assert_valid_points_on_surface(surface, path)
+    np.testing.assert_allclose(np.linalg.norm(path.v, axis=-1), 1.0, rtol=1e-5)
+    # the first face entered is the one across the seam, and the walk ends on another island
+    first_step_off = np.argmax(path.face != face[:, None], axis=1)
+    np.testing.assert_array_equal(path.face[np.arange(len(face)), first_step_off], edges[:, 2])
+    assert np.all(island[path.face[:, -1]] != island[face])
+
+    # the direction of travel turns only as much as the surface bends under it
+    faces_walked = np.concatenate([face[:, None], path.face], axis=1)
+    normals = surface.host_face_normal[faces_walked]
+    bend = angle_degrees(normals[:, 1:], normals[:, :-1])
+    velocities = np.concatenate([velocity[:, None], path.v], axis=1)
+    turn = angle_degrees(velocities[:, 1:], velocities[:, :-1])
+    assert np.all(turn <= bend + 0.01)
+    # where spot is smooth (faces within 10 degrees of each other along the way) successive
+    # 3D displacements stay within 15 degrees of each other (measured: at most 9.4)
+    displacement = np.diff(np.concatenate([path.x0[:, None], path.x], axis=1), axis=1)
+    chord_turn = angle_degrees(displacement[:, 1:], displacement[:, :-1]).max(axis=1)
+    smooth = bend.max(axis=1) < 10.0
+    assert smooth.sum() >= 20
+    assert chord_turn[smooth].max() < 15.0
+
+
+def test_uv_seams_do_not_change_the_walk(device, shared_meshes):
+    mesh = load_mesh(shared_meshes / "spot_triangulated.obj")
+    surface = shared_surface(shared_meshes, "spot_triangulated.obj", device)
+    seamless = Surface.from_mesh(dataclasses.replace(mesh, face_uvs=np.zeros_like(mesh.face_uvs)), device=device)
+    assert surface.stats.seam_edge_count > 0 and seamless.stats.seam_edge_count == 0
+
+    face, bary, velocity = launches_across(surface, seam_edges(surface))
+    dt = 0.05 * mean_edge_length(surface)
+    on_seams, without = walk_paths(surface, face, bary, velocity, dt, 60), walk_paths(seamless, face, bary, velocity, dt, 60)
+
+    np.testing.assert_array_equal(on_seams.face, without.face)
+    np.testing.assert_array_equal(on_seams.bary, without.bary)
+    np.testing.assert_array_equal(on_seams.v, without.v)
+
+
+@pytest.mark.parametrize("name", ["spot_triangulated.obj", "torus.obj"])
+def test_walking_back_along_the_turned_velocity_returns_to_the_start(device, shared_meshes, name):
+    surface = shared_surface(shared_meshes, name, device)
+    edge_length = mean_edge_length(surface)
+    face, bary, velocity = random_tangent_starts(surface, 500, np.random.default_rng(5))
+    out = walk_paths(surface, face, bary, velocity, 5.0 * edge_length, 1)
+    back = walk_paths(surface, out.face[:, 0], out.bary[:, 0], -out.v[:, 0], 5.0 * edge_length, 1)
+
+    # the unfolding is an isometry, so the geodesic retraces itself (measured on spot: 1e-5 edges)
+    assert np.linalg.norm(out.x[:, 0] - out.x0, axis=1).min() > edge_length
+    np.testing.assert_allclose(back.x[:, 0], out.x0, atol=1e-3 * edge_length)
+    np.testing.assert_allclose(back.v[:, 0], -velocity, atol=1e-4)
+
+
+# --- open borders ------------------------------------------------------------------------------
+
+
+def floor_plane(device: str) -> Surface:
+    """The unit square in XZ, facing +Y, with open borders at |x| = 0.5 and |z| = 0.5."""
+    return Surface.from_mesh(plane(1.0, divisions=8, upright=False), device=device)
+
+
+def locate_on_floor(surface: Surface, point) -> tuple[int, np.ndarray]:
+    corners = surface.host_points[surface.host_faces][:, :, [0, 2]]
+    xz = np.asarray(point, dtype=np.float64)[[0, 2]]
+    for face, (a, b, c) in enumerate(corners):
+        bary = np.linalg.solve(np.array([[a[0], b[0], c[0]], [a[1], b[1], c[1]], [1.0, 1.0, 1.0]]), [*xz, 1.0])
+        if bary.min() >= 0.0:
+            return face, bary
+    raise AssertionError(f"{point} is not on the floor")
+
+
+def test_open_border_stops_the_normal_motion_and_keeps_the_motion_along_it(device):
+    surface = floor_plane(device)
+    assert surface.stats.border_edge_count == 32
+    start = np.array([0.1, 0.0, -0.23])
+    face, bary = locate_on_floor(surface, start)
+    velocity = np.array([1.0, 0.0, 0.3])
+    # at x = 0.5 the wall takes the x motion; 2 s of travel in one walk and in 400 short steps
+    for dt, steps in [(2.0, 1), (0.005, 400)]:
+        path = walk_paths(surface, [face], [bary], [velocity], dt, steps)
+
+        assert_valid_points_on_surface(surface, path)
+        np.testing.assert_allclose(path.x[0, -1], [0.5, 0.0, -0.23 + 0.3 * 2.0], atol=1e-5)
+        np.testing.assert_allclose(path.v[0, -1], [0.0, 0.0, 0.3], atol=1e-6)
+        assert np.all(np.abs(path.x[0, :, [0, 2]]) <= 0.5 + 1e-6)
+
+
+def test_particle_driven_into_a_corner_stops_in_it(device):
+    surface = floor_plane(device)
+    face, bary = locate_on_floor(surface, [0.05, 0.0, 0.1])
+    path = walk_paths(surface, [face], [bary], [[1.0, 0.0, -0.7]], 3.0, 1)
+
+    assert_valid_points_on_surface(surface, path)
+    np.testing.assert_allclose(path.x[0, -1], [0.5, 0.0, -0.5], atol=1e-5)
+    np.testing.assert_allclose(path.v[0, -1], 0.0, atol=1e-6)
+
+
+# --- robustness -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["spot_triangulated.obj", "torus.obj", "cube_no_bottom.obj", "capsule.obj"])
+def test_no_walk_leaves_the_surface(device, shared_meshes, name):
+    surface = shared_surface(shared_meshes, name, device)
+    face, bary, velocity = random_tangent_starts(surface, 1000, np.random.default_rng(11))
+    speed = np.random.default_rng(12).uniform(1.0, 8.0, size=len(face))
+    # each step travels between one and eight edge lengths, five steps in a row
+    path = walk_paths(surface, face, bary, velocity * speed[:, None], mean_edge_length(surface), 5)
+
+    assert_valid_points_on_surface(surface, path)
+    # walls may only take speed away; on a closed surface none is lost
+    path_speed = np.linalg.norm(path.v, axis=-1)
+    assert np.all(path_speed <= speed[:, None] * (1.0 + 1e-5))
+    if surface.stats.border_edge_count == 0 and surface.stats.nonmanifold_edge_count == 0:
+        np.testing.assert_allclose(path_speed, np.broadcast_to(speed[:, None], path_speed.shape), rtol=1e-5)
