@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +21,7 @@ from flowtex.mesh_io import MeshData, load_mesh
 from flowtex.particles import seed_particles
 from flowtex.scene import Scene
 from flowtex.simulation import Simulation
+from flowtex.state import State
 from flowtex.surface import Surface
 from flowtex.texels import build_texel_map
 
@@ -61,6 +63,56 @@ class _Phases:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
 
 
+class FramePipeline:
+    """Bakes and writes frames in order, optionally on a worker thread beside the simulation.
+
+    ``submit`` snapshots the state, waits for the previous frame's bake to finish (so at most
+    one frame is in flight) and queues this one. Warp's CPU kernels and zlib release the
+    interpreter lock, so the bake really runs on the other core.
+    """
+
+    def __init__(self, baker: Baker, writer: ImageWriter, phases: _Phases, *, threaded: bool):
+        self.baker = baker
+        self.writer = writer
+        self.phases = phases
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="flowtex-bake") if threaded else None
+        self.in_flight: Future | None = None
+        self.frames_done = 0
+
+    def _bake(self, frame: int, state: State) -> None:
+        with self.phases("bake"):
+            maps = self.baker.bake(state)
+        for stem, image in maps.items():
+            self.writer.submit(f"{stem}.{frame:04d}.png", image)
+        self.frames_done = frame
+
+    def submit(self, frame: int, state: State) -> None:
+        if self.pool is None or frame == 1:
+            # the first frame runs here, so every kernel is compiled before threads share them
+            self._wait()
+            self._bake(frame, state)
+            return
+        snapshot = state.clone()
+        self._wait()
+        self.in_flight = self.pool.submit(self._bake, frame, snapshot)
+
+    def _wait(self) -> None:
+        if self.in_flight is not None:
+            future, self.in_flight = self.in_flight, None
+            future.result()
+
+    def close(self) -> None:
+        """Finishes the frame in flight and every image; raises the first failure."""
+        try:
+            with self.phases("wait"):
+                self._wait()
+        finally:
+            if self.pool is not None:
+                self.pool.shutdown(wait=True)
+            with self.phases("write"):
+                self.writer.close()
+
+
 def bake(
     mesh: str | os.PathLike | MeshData,
     scene: Scene | None = None,
@@ -93,10 +145,12 @@ def bake(
     out_dir = Path(out_dir)
     _prepare_folder(out_dir)
     phases = _Phases()
+    started = time.perf_counter()
     wp.init()
     device = wp.get_device(device if device is not None else ("cuda" if wp.is_cuda_available() else "cpu"))
     report: dict = {"flowtex": _version(), "device": device.alias, "status": "running"}
     writer: ImageWriter | None = None
+    pipeline: FramePipeline | None = None
     frames_done = 0
     try:
         with phases("load"):
@@ -117,35 +171,37 @@ def bake(
                 baker = Baker(surface, particles, texel_map, scene, mesh)
             report.update(_describe(mesh, surface, particles, scene, simulation, baker))
             writer = ImageWriter(out_dir)
+            # on the CPU, frame n bakes on a second core while frame n + 1 simulates
+            pipeline = FramePipeline(baker, writer, phases, threaded=device.is_cpu)
             for frame in range(1, scene.frames + 1):
                 if frame > 1:
                     with phases("simulate"):
                         simulation.advance_frame(frame)
-                with phases("bake"):
-                    maps = baker.bake(simulation.state)
-                with phases("write"):
-                    for stem, image in maps.items():
-                        writer.submit(f"{stem}.{frame:04d}.png", image)
-                frames_done = frame
+                pipeline.submit(frame, simulation.state)
+                frames_done = pipeline.frames_done
                 if progress:
-                    progress(frame, scene.frames)
-            with phases("write"):
-                writer.close()
+                    progress(frames_done, scene.frames)
+            pipeline.close()
+            frames_done = pipeline.frames_done
+            if progress:
+                progress(frames_done, scene.frames)
         report["status"] = "finished"
     except BaseException as error:
         report["status"] = "interrupted" if isinstance(error, KeyboardInterrupt) else "failed"
         report["error"] = str(error) or type(error).__name__
-        if writer is not None:
+        if pipeline is not None:
             try:
-                writer.close()
+                pipeline.close()
             except Exception as write_error:  # the first failure is the one to report
                 report.setdefault("write_error", str(write_error))
+            frames_done = pipeline.frames_done
         raise
     finally:
         report["frames_written"] = frames_done
         report["files"] = [p.name for p in (writer.written if writer else [])]
+        # bake and write overlap the simulation, so the wall time is less than the phases' sum
         report["timings_s"] = {k: round(v, 4) for k, v in phases.seconds.items()}
-        report["timings_s"]["total"] = round(sum(phases.seconds.values()), 4)
+        report["timings_s"]["wall"] = round(time.perf_counter() - started, 4)
         if "simulation" in locals() and report.get("particles"):
             report.update(_measurements(simulation))
         _write_report(out_dir, report)

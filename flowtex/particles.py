@@ -24,7 +24,7 @@ from flowtex.surface import Surface
 # Smoothing length in particle spacings: about 12 neighbours in 2D.
 SMOOTHING_PER_SPACING = 2.0
 # Default sound speed in terminal speeds (weakly compressible: density varies by ~1/MACH^2).
-SOUND_SPEEDS_PER_TERMINAL_SPEED = 10.0
+SOUND_SPEEDS_PER_TERMINAL_SPEED = 6.0
 # Poisson-disk placement rejects candidates closer than this many spacings.
 MIN_DISTANCE_PER_SPACING = 0.8
 

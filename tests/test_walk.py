@@ -96,9 +96,9 @@ def angle_degrees(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
-def assert_valid_points_on_surface(surface: Surface, path: Path) -> None:
+def assert_valid_points_on_surface(surface: Surface, path: Path, tangent_rtol: float = 1e-5) -> None:
     """Every recorded point has a walkable face, valid barycentrics, x at those barycentrics and
-    a velocity in its face's plane."""
+    a velocity in its face's plane (to ``tangent_rtol`` of its length)."""
     face_count = surface.stats.face_count
     assert path.face.min() >= 0 and path.face.max() < face_count
     assert np.isin(path.face, surface.walkable_faces).all(), "a walk entered a degenerate face"
@@ -107,7 +107,7 @@ def assert_valid_points_on_surface(surface: Surface, path: Path) -> None:
     np.testing.assert_allclose(path.bary.sum(axis=-1), 1.0, atol=1e-5)
     np.testing.assert_allclose(path.x, points_at(surface, path.face, path.bary), atol=1e-5 * surface.stats.diagonal)
     normal_part = np.abs(np.einsum("nsd,nsd->ns", path.v, surface.host_face_normal[path.face]))
-    assert np.all(normal_part <= 1e-5 * np.linalg.norm(path.v, axis=-1) + 1e-12)
+    assert np.all(normal_part <= tangent_rtol * np.linalg.norm(path.v, axis=-1) + 1e-12)
 
 
 def random_tangent_starts(surface: Surface, count: int, rng: np.random.Generator):
@@ -307,7 +307,10 @@ def test_walker_launched_across_a_uv_seam_continues_smoothly_onto_the_other_isla
     # steps of 1/20 of an edge for three edge lengths
     path = walk_paths(surface, face, bary, velocity, 0.05 * edge_length, 60)
 
-    assert_valid_points_on_surface(surface, path)
+    # spot has faces 0.007 across at 1.3 from the origin: an edge direction taken from float32
+    # points is good to about 1e-5 there, and so is the tangency of a velocity turned about it
+    # (measured 1.04e-5; the integrator projects the velocity into the face after every walk)
+    assert_valid_points_on_surface(surface, path, tangent_rtol=3e-5)
     np.testing.assert_allclose(np.linalg.norm(path.v, axis=-1), 1.0, rtol=1e-5)
     # the first face entered is the one across the seam, and the walk ends on another island
     first_step_off = np.argmax(path.face != face[:, None], axis=1)

@@ -8,6 +8,7 @@ far side of a thin wall) is not counted.
 
 from __future__ import annotations
 
+import numpy as np
 import warp as wp
 
 from flowtex.particles import ParticleModel
@@ -87,18 +88,24 @@ def eval_density(
     neighbor_count: wp.array(dtype=wp.int32),
     neighbor_index: wp.array2d(dtype=wp.int32),
     fluid_mass: wp.array(dtype=float),
+    fluid_stiffness: wp.array(dtype=float),
+    fluid_rest_density: wp.array(dtype=float),
     h: float,
     poly6: float,
     particle_rho: wp.array(dtype=float),
+    particle_pressure: wp.array(dtype=float),
 ):
-    """Density :math:`\\rho_i = \\sum_j m_j W_{poly6}(|x_i - x_j|, h)`, self included (paper eq. 4)."""
+    """Density :math:`\\rho_i = \\sum_j m_j W_{poly6}(|x_i - x_j|, h)`, self included (paper eq. 4),
+    and the pressure it gives."""
     i = wp.tid()
     x = particle_x[i]
-    rho = fluid_mass[particle_fluid[i]] * w_poly6(0.0, h, poly6)
+    fluid = particle_fluid[i]
+    rho = fluid_mass[fluid] * w_poly6(0.0, h, poly6)
     for k in range(neighbor_count[i]):
         j = neighbor_index[i, k]
         rho += fluid_mass[particle_fluid[j]] * w_poly6(wp.length(x - particle_x[j]), h, poly6)
     particle_rho[i] = rho
+    particle_pressure[i] = pressure_of(rho, fluid, fluid_stiffness, fluid_rest_density)
 
 
 @wp.kernel
@@ -108,12 +115,12 @@ def eval_pressure_force(
     particle_face: wp.array(dtype=wp.int32),
     particle_fluid: wp.array(dtype=wp.int32),
     particle_rho: wp.array(dtype=float),
+    particle_pressure: wp.array(dtype=float),
     neighbor_count: wp.array(dtype=wp.int32),
     neighbor_index: wp.array2d(dtype=wp.int32),
     face_normal: wp.array(dtype=wp.vec3),
     fluid_mass: wp.array(dtype=float),
-    fluid_stiffness: wp.array(dtype=float),
-    fluid_rest_density: wp.array(dtype=float),
+    fluid_sound_speed: wp.array(dtype=float),
     h: float,
     spiky_grad: float,
     artificial_viscosity: float,
@@ -128,8 +135,8 @@ def eval_pressure_force(
     n = face_normal[particle_face[i]]
     fluid = particle_fluid[i]
     rho = particle_rho[i]
-    p = pressure_of(rho, fluid, fluid_stiffness, fluid_rest_density)
-    sound_i = wp.sqrt(fluid_stiffness[fluid])
+    p = particle_pressure[i]
+    sound_i = fluid_sound_speed[fluid]
     accel = wp.vec3(0.0)
     for k in range(neighbor_count[i]):
         j = neighbor_index[i, k]
@@ -137,14 +144,13 @@ def eval_pressure_force(
         r = wp.length(x_ij)
         fluid_j = particle_fluid[j]
         rho_j = particle_rho[j]
-        p_j = pressure_of(rho_j, fluid_j, fluid_stiffness, fluid_rest_density)
         grad = grad_w_spiky(x_ij, r, h, spiky_grad)
         m_j = fluid_mass[fluid_j]
-        accel -= (m_j * (p + p_j) / (2.0 * rho * rho_j)) * grad
+        accel -= (m_j * (p + particle_pressure[j]) / (2.0 * rho * rho_j)) * grad
         approach = wp.dot(v - particle_v[j], x_ij)
         if approach < 0.0:
             mu_ij = h * approach / (r * r + 0.01 * h * h)
-            sound = 0.5 * (sound_i + wp.sqrt(fluid_stiffness[fluid_j]))
+            sound = 0.5 * (sound_i + fluid_sound_speed[fluid_j])
             accel += (m_j * artificial_viscosity * sound * mu_ij / (0.5 * (rho + rho_j))) * grad
     particle_accel[i] = accel - wp.dot(accel, n) * n
 
@@ -214,6 +220,8 @@ class SolverNeighbor:
         self.neighbor_index = wp.zeros((count, max_neighbors), dtype=wp.int32, device=device)
         self.neighbor_overflow = wp.zeros(1, dtype=wp.int32, device=device)
         self.particle_accel = wp.zeros(count, dtype=wp.vec3, device=device)
+        self.particle_pressure = wp.zeros(count, dtype=float, device=device)
+        self.fluid_sound_speed = wp.array(np.sqrt(particles.host_fluid["stiffness"]), dtype=float, device=device)
         # a GPU queries the grid faster than the host can check the drift, so it lists every step
         self.reuse_lists = not device.is_cuda
         self.neighbor_reach = particles.smoothing_length * (1.0 + (NEIGHBOR_SKIN if self.reuse_lists else 0.0))
@@ -270,8 +278,8 @@ class SolverNeighbor:
             eval_density,
             dim=p.particle_count,
             inputs=[state.particle_x, p.particle_fluid, self.neighbor_count, self.neighbor_index, p.fluid_mass,
-                    p.smoothing_length, self._poly6],
-            outputs=[state.particle_rho],
+                    p.fluid_stiffness, p.fluid_rest_density, p.smoothing_length, self._poly6],
+            outputs=[state.particle_rho, self.particle_pressure],
             device=s.device,
         )
 
@@ -281,8 +289,8 @@ class SolverNeighbor:
             eval_pressure_force,
             dim=p.particle_count,
             inputs=[state.particle_x, state.particle_v, state.particle_face, p.particle_fluid, state.particle_rho,
-                    self.neighbor_count, self.neighbor_index, s.face_normal, p.fluid_mass, p.fluid_stiffness,
-                    p.fluid_rest_density, p.smoothing_length, self._spiky_grad, self.artificial_viscosity],
+                    self.particle_pressure, self.neighbor_count, self.neighbor_index, s.face_normal, p.fluid_mass,
+                    self.fluid_sound_speed, p.smoothing_length, self._spiky_grad, self.artificial_viscosity],
             outputs=[self.particle_accel],
             device=s.device,
         )

@@ -1,0 +1,256 @@
+"""Simulation: fluid under gravity settles where a closed surface is lowest, stays on the surface,
+runs only the passes its scene needs, respects obstacles, and is deterministic and unit-free."""
+
+import functools
+
+import numpy as np
+import pytest
+import warp as wp
+
+from flowtex.mesh_io import load_mesh
+from flowtex.particles import seed_particles, surface_points
+from flowtex.primitives import plane, uv_sphere
+from flowtex.scene import Fluid, Obstacle, Rotation, Scene, Source
+from flowtex.simulation import Simulation
+from flowtex.solvers.neighbor import SolverNeighbor
+from flowtex.surface import Surface
+
+FPS = 24.0
+
+
+def small_scene(**overrides) -> Scene:
+    values = dict(particle_count=300, fps=FPS, frames=12, resolution=64, seed=0)
+    values.update(overrides)
+    return Scene(**values)
+
+
+def start(surface: Surface, scene: Scene) -> Simulation:
+    particles, state = seed_particles(surface, scene)
+    return Simulation(surface, particles, state, scene)
+
+
+def run_frames(simulation: Simulation, frames: int, after_frame=None) -> Simulation:
+    for frame in range(frames):
+        simulation.advance_frame(frame)
+        if after_frame is not None:
+            after_frame(simulation)
+    return simulation
+
+
+def host_state(simulation: Simulation) -> dict[str, np.ndarray]:
+    state = simulation.state
+    names = ("particle_face", "particle_bary", "particle_x", "particle_v", "particle_rho")
+    # copies: on the CPU .numpy() is a view, and the solver swaps and reuses the state buffers
+    return {name: array.numpy().copy() for name, array in zip(names, state.arrays())}
+
+
+def assert_particles_on_surface(simulation: Simulation) -> None:
+    """The NaN sweep, and the State invariants: a walkable face, barycentrics in [0, 1] summing
+    to one, x at those barycentrics, v in the face's plane."""
+    surface = simulation.surface
+    state = host_state(simulation)
+    for name, values in state.items():
+        assert np.isfinite(values).all(), f"{name} has non-finite values"
+    face, bary = state["particle_face"], state["particle_bary"]
+    assert np.isin(face, surface.walkable_faces).all()
+    assert bary.min() >= -1e-6
+    np.testing.assert_allclose(bary.sum(axis=1), 1.0, atol=1e-5)
+    np.testing.assert_allclose(state["particle_x"], surface_points(surface, face, bary),
+                               atol=1e-5 * surface.stats.diagonal)
+    v = state["particle_v"]
+    normal_part = np.abs(np.einsum("nd,nd->n", v, surface.host_face_normal[face]))
+    assert np.all(normal_part <= 1e-5 * np.linalg.norm(v, axis=1) + 1e-9 * surface.stats.diagonal)
+
+
+# --- fluid released on a sphere ----------------------------------------------------------------
+
+# 2.5 s: the fluid reaches the bottom in about 1.5 s and has settled by 2.5 s.
+POOLING_FRAMES = 60
+
+
+@functools.cache
+def released_on_sphere(device: str):
+    """400 particles of paint from the top of a unit sphere, after POOLING_FRAMES frames; and
+    the particle positions they started from."""
+    surface = Surface.from_mesh(uv_sphere(1.0), device=device)
+    scene = small_scene(particle_count=400, frames=POOLING_FRAMES)
+    simulation = start(surface, scene)
+    start_x = simulation.state.particle_x.numpy().copy()
+    return run_frames(simulation, POOLING_FRAMES), start_x
+
+
+def test_fluid_released_on_a_sphere_pools_at_the_bottom(device):
+    simulation, start_x = released_on_sphere(device)
+    scene, particles = simulation.scene, simulation.particles
+    x = simulation.state.particle_x.numpy()
+    speed = np.linalg.norm(simulation.state.particle_v.numpy(), axis=1)
+
+    assert start_x[:, 1].mean() > 0.8
+    assert x[:, 1].mean() < -0.8
+    assert np.mean(x[:, 1] < -0.5) > 0.9
+    # At rest the fluid covers the area it started on (scene.coverage of the sphere, at its
+    # rest density), now around the south pole: a cap of height 2 coverage r, reaching up to
+    # y = -(1 - 2 coverage) r. Allow two spacings for the compression of the pool's floor
+    # being uneven and for the free edge (measured: highest particle at y = -0.79).
+    rim = -(1.0 - 2.0 * scene.coverage)
+    assert x[:, 1].max() < rim + 2.0 * particles.spacing
+    # settled: far slower than the speed at which paint runs down a wall (measured: 1%)
+    terminal_speed = float(particles.host_fluid["terminal_speed"][0])
+    assert speed.mean() < 0.05 * terminal_speed
+
+
+def test_run_loses_no_particle_stays_finite_and_within_the_cfl_limit(device):
+    simulation, _ = released_on_sphere(device)
+
+    assert simulation.stats.steps >= POOLING_FRAMES
+    assert simulation.stats.lost_particles == 0
+    assert simulation.stats.cfl_max < 1.0
+    assert_particles_on_surface(simulation)
+
+
+@pytest.mark.parametrize("name, source", [
+    # down a side of the open box (the top is flat) onto the wall of its open rim at y = -1
+    ("cube_no_bottom.obj", Source(kind="sphere", center=(1.0, 0.5, 0.0), radius=0.5)),
+    # over 200 degenerate slivers at the poles
+    ("capsule.obj", Source(kind="top")),
+    # genus one, with UVs made by xatlas
+    ("torus.obj", Source(kind="top")),
+], ids=["cube_no_bottom", "capsule", "torus"])
+def test_fluid_stays_on_open_degenerate_and_holed_meshes(device, shared_meshes, name, source):
+    surface = Surface.from_mesh(load_mesh(shared_meshes / name), device=device)
+    simulation = start(surface, small_scene(fluids=[Fluid(source=source)]))
+    start_x = simulation.state.particle_x.numpy().copy()
+    run_frames(simulation, 12)
+
+    assert simulation.stats.lost_particles == 0
+    assert simulation.stats.cfl_max < 1.0
+    assert_particles_on_surface(simulation)
+    # ... while it ran down under gravity
+    moved = np.linalg.norm(simulation.state.particle_x.numpy() - start_x, axis=1)
+    assert np.median(moved) > 2.0 * simulation.particles.spacing
+
+
+def test_fluid_running_down_an_open_box_collects_on_its_rim_without_falling_off(device, shared_meshes):
+    # the box spans [-1, 1]^3 with its open side at y = -1; the paint starts on the +x side
+    surface = Surface.from_mesh(load_mesh(shared_meshes / "cube_no_bottom.obj"), device=device)
+    assert surface.stats.border_edge_count == 8
+    scene = small_scene(fluids=[Fluid(source=Source(kind="sphere", center=(1.0, 0.5, 0.0), radius=0.5))])
+    simulation = run_frames(start(surface, scene), 36)
+    x = simulation.state.particle_x.numpy()
+
+    assert simulation.stats.lost_particles == 0
+    assert_particles_on_surface(simulation)
+    # all of it ran down (measured: highest particle at y = -0.77) and rests on the rim wall
+    assert x[:, 1].max() < -0.5
+    assert x[:, 1].min() >= -1.0 - 1e-5
+    assert x[:, 1].min() < -1.0 + 1e-4
+
+
+# --- passes ------------------------------------------------------------------------------------
+
+
+def test_inviscid_scene_without_obstacles_runs_neither(device, monkeypatch):
+    surface = Surface.from_mesh(plane(1.0, 16), device=device)
+    scene = small_scene(fluids=[Fluid(viscosity=0.0)], obstacles=[])
+    simulation = start(surface, scene)
+
+    assert "viscosity" not in simulation.passes and "viscosity" not in simulation.solver.passes
+    assert "obstacles" not in simulation.passes and "obstacles" not in simulation.solver.passes
+    assert "rotation" not in simulation.passes
+    assert simulation.obstacles is None
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("the viscosity pass ran for an inviscid fluid")
+
+    monkeypatch.setattr(SolverNeighbor, "eval_viscosity_force", must_not_run)
+    run_frames(simulation, 2)
+    assert simulation.stats.steps > 0
+
+
+def test_viscous_scene_with_an_obstacle_runs_both_every_step(device, monkeypatch):
+    surface = Surface.from_mesh(plane(1.0, 16), device=device)
+    scene = small_scene(fluids=[Fluid(viscosity=1e-3)],
+                        obstacles=[Obstacle(kind="sphere", center=(0.0, -0.3, 0.0), radius=0.1)])
+    simulation = start(surface, scene)
+
+    assert "viscosity" in simulation.passes and "viscosity" in simulation.solver.passes
+    assert "obstacles" in simulation.passes
+    # each pass in the order it runs: forces before integration, obstacles right after it
+    assert simulation.passes.index("viscosity") < simulation.passes.index("integrate") \
+        == simulation.passes.index("obstacles") - 1
+    assert "rotation" not in simulation.passes
+
+    calls = {"viscosity": 0, "obstacles": 0}
+
+    def counted(name, method):
+        def wrapper(*args, **kwargs):
+            calls[name] += 1
+            return method(*args, **kwargs)
+        return wrapper
+
+    monkeypatch.setattr(SolverNeighbor, "eval_viscosity_force", counted("viscosity", SolverNeighbor.eval_viscosity_force))
+    monkeypatch.setattr(simulation.obstacles, "enforce", counted("obstacles", simulation.obstacles.enforce))
+    run_frames(simulation, 2)
+    assert calls == {"viscosity": simulation.stats.steps, "obstacles": simulation.stats.steps}
+
+
+def test_turning_model_adds_the_rotation_pass(device):
+    surface = Surface.from_mesh(plane(1.0, 16), device=device)
+    simulation = start(surface, small_scene(rotation=Rotation(axis=(0.0, 0.0, 1.0), degrees_per_second=90.0)))
+
+    assert simulation.passes[-1] == "rotation"
+    assert "rotation" not in simulation.solver.passes
+
+
+# --- obstacles ---------------------------------------------------------------------------------
+
+
+def test_fluid_poured_onto_an_obstacle_flows_around_it_without_entering(device):
+    # upright unit square in XY; a disc of radius 0.15 at its centre, paint in a disc above it
+    surface = Surface.from_mesh(plane(1.0, 32), device=device)
+    radius = 0.15
+    scene = small_scene(fluids=[Fluid(source=Source(kind="sphere", center=(0.0, 0.3, 0.0), radius=0.12))],
+                        obstacles=[Obstacle(kind="sphere", center=(0.0, 0.0, 0.0), radius=radius)])
+    simulation = start(surface, scene)
+    closest = []
+    run_frames(simulation, 30, lambda s: closest.append(np.linalg.norm(s.state.particle_x.numpy(), axis=1).min()))
+
+    # never inside, to float32 rounding of the positions
+    assert min(closest) >= radius * (1.0 - 1e-5)
+    # ... and not because it stayed away: it slid along the outline and passed below it
+    assert min(closest) < radius + simulation.particles.spacing
+    assert np.mean(simulation.state.particle_x.numpy()[:, 1] < -radius) > 0.5
+    assert simulation.stats.lost_particles == 0
+
+
+# --- determinism and units ---------------------------------------------------------------------
+
+
+def test_same_seed_gives_the_same_state_and_another_seed_does_not(device):
+    surface = Surface.from_mesh(uv_sphere(1.0), device=device)
+    first = host_state(run_frames(start(surface, small_scene(seed=3)), 6))
+    again = host_state(run_frames(start(surface, small_scene(seed=3)), 6))
+    other = host_state(run_frames(start(surface, small_scene(seed=4)), 6))
+
+    for name in first:
+        np.testing.assert_array_equal(first[name], again[name], err_msg=name)
+    assert np.abs(first["particle_x"] - other["particle_x"]).max() > 0.1
+
+
+def test_motion_on_a_sphere_modelled_in_millimetres_is_the_same_up_to_scale(device):
+    metre = Surface.from_mesh(uv_sphere(1.0), device=device)
+    millimetre = Surface.from_mesh(uv_sphere(1000.0), device=device)
+    small, large = start(metre, small_scene()), start(millimetre, small_scene())
+    start_x = small.state.particle_x.numpy().copy()
+    np.testing.assert_allclose(large.state.particle_x.numpy() / 1000.0, start_x, atol=1e-6)
+
+    run_frames(small, 12)
+    run_frames(large, 12)
+
+    # half a second of running down the sphere: most particles moved a tenth of the radius
+    assert np.median(np.linalg.norm(small.state.particle_x.numpy() - start_x, axis=1)) > 0.1
+    # the same substeps, and the same particle paths (measured: 1e-6 of the radius apart)
+    assert large.stats.substeps_per_frame == small.stats.substeps_per_frame
+    np.testing.assert_allclose(large.state.particle_x.numpy() / 1000.0, small.state.particle_x.numpy(), atol=1e-4)
+    np.testing.assert_allclose(large.state.particle_v.numpy() / 1000.0, small.state.particle_v.numpy(), atol=1e-3)
+    np.testing.assert_array_equal(large.state.particle_face.numpy(), small.state.particle_face.numpy())
