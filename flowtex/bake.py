@@ -17,7 +17,7 @@ import warp as wp
 from flowtex.baker import Baker
 from flowtex.errors import FlowtexError
 from flowtex.images import ImageWriter, write_atomically
-from flowtex.mesh_io import MeshData, load_mesh
+from flowtex.mesh_io import MeshData, load_mesh, write_obj
 from flowtex.particles import seed_particles
 from flowtex.scene import Scene
 from flowtex.simulation import Simulation
@@ -143,9 +143,13 @@ def bake(
     scene = scene if scene is not None else Scene()
     scene.validate()
     out_dir = Path(out_dir)
-    _prepare_folder(out_dir)
     phases = _Phases()
     started = time.perf_counter()
+    # a mesh that cannot be read stops the bake before anything is written
+    with phases("load"):
+        if not isinstance(mesh, MeshData):
+            mesh = load_mesh(mesh)
+    _prepare_folder(out_dir)
     wp.init()
     device = wp.get_device(device if device is not None else ("cuda" if wp.is_cuda_available() else "cpu"))
     report: dict = {"flowtex": _version(), "device": device.alias, "status": "running"}
@@ -153,9 +157,6 @@ def bake(
     pipeline: FramePipeline | None = None
     frames_done = 0
     try:
-        with phases("load"):
-            if not isinstance(mesh, MeshData):
-                mesh = load_mesh(mesh)
         for note in mesh.notes:
             if notes:
                 notes(note)
@@ -170,6 +171,10 @@ def bake(
                 simulation = Simulation(surface, particles, state, scene)
                 baker = Baker(surface, particles, texel_map, scene, mesh)
             report.update(_describe(mesh, surface, particles, scene, simulation, baker))
+            if mesh.uvs_generated:
+                # the textures fit the new atlas, so the mesh that carries it goes with them
+                write_obj(mesh, out_dir / "mesh.obj")
+                report["mesh"]["written"] = "mesh.obj"
             writer = ImageWriter(out_dir)
             # on the CPU, frame n bakes on a second core while frame n + 1 simulates
             pipeline = FramePipeline(baker, writer, phases, threaded=device.is_cpu)

@@ -106,7 +106,11 @@ def scene_from_args(args: argparse.Namespace) -> Scene:
 
 
 def run_bake(args: argparse.Namespace) -> int:
+    import warp as wp
+
     from flowtex.bake import bake
+
+    wp.config.quiet = not args.debug
 
     scene = scene_from_args(args)
     out = args.out if args.out is not None else Path(f"{args.mesh.stem}_flowtex")
@@ -141,6 +145,7 @@ def run_bake(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.debug = args.debug or getattr(args, "debug", False)
     try:
         if args.command == "bake":
             return run_bake(args)

@@ -445,3 +445,22 @@ def _match_corners(faces: np.ndarray, atlas_faces: np.ndarray) -> np.ndarray:
     matched = atlas_faces[atlas_face_of]
     corner_in_atlas_face = np.argmax(matched[:, None, :] == faces[:, :, None], axis=2)
     return 3 * atlas_face_of[:, None] + corner_in_atlas_face
+
+
+def write_obj(mesh: MeshData, path: str | os.PathLike) -> None:
+    """Writes the welded mesh with its bake UVs as an OBJ, atomically.
+
+    The bake's textures belong to ``mesh.face_uvs``; when those were generated, this file is
+    the asset they fit. Identical per-corner UVs share one ``vt`` line.
+    """
+    from flowtex.images import write_atomically
+
+    uvs, corner_uv = np.unique(mesh.face_uvs.reshape(-1, 2), axis=0, return_inverse=True)
+    corner_uv = corner_uv.reshape(-1, 3) + 1
+    corners = mesh.faces + 1
+    lines = [f"# flowtex bake UVs of {mesh.source.name}"]
+    lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in mesh.points]
+    lines += [f"vt {u:.9g} {v:.9g}" for u, v in uvs]
+    lines += [f"f {a}/{ta} {b}/{tb} {c}/{tc}" for (a, b, c), (ta, tb, tc) in zip(corners, corner_uv)]
+    text = "\n".join(lines) + "\n"
+    write_atomically(Path(path), lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))

@@ -1,0 +1,182 @@
+"""The bake end to end: where dye lands in UV, seams, determinism, reports, and what is kept on failure."""
+
+import json
+
+import numpy as np
+import pytest
+import warp as wp
+from PIL import Image
+
+from flowtex.bake import bake
+from flowtex.baker import Baker
+from flowtex.errors import FlowtexError
+from flowtex.particles import seed_particles
+from flowtex.primitives import plane, uv_sphere
+from flowtex.scene import Fluid, Scene
+from flowtex.simulation import Simulation
+from flowtex.surface import Surface
+from flowtex.texels import build_texel_map
+
+
+def small_scene(**overrides) -> Scene:
+    values = dict(frames=3, resolution=64, particle_count=150)
+    values.update(overrides)
+    return Scene(**values)
+
+
+def place_one_particle(surface: Surface, face: int, bary, device):
+    """A one-particle model and a state with that particle exactly at (face, bary)."""
+    model, state = seed_particles(surface, Scene(particle_count=1, coverage=0.002))
+    bary = np.asarray(bary, dtype=np.float64)
+    x = bary @ surface.host_points[surface.host_faces[face]]
+    state.particle_face = wp.array([face], dtype=wp.int32, device=device)
+    state.particle_bary = wp.array([bary], dtype=wp.vec3, device=device)
+    state.particle_x = wp.array([x], dtype=wp.vec3, device=device)
+    return model, state
+
+
+def coverage_image(mesh, model, state, surface, resolution, device) -> np.ndarray:
+    texel_map = build_texel_map(mesh.face_uvs, resolution, device=device)
+    baker = Baker(surface, model, texel_map, Scene(maps=("color",)), mesh)
+    return baker.bake(state)["color"][..., 3].astype(np.float64) / 255.0
+
+
+def test_one_particle_lands_at_its_uv_position(device):
+    mesh = plane(size=1.0, divisions=8, upright=False)
+    surface = Surface.from_mesh(mesh, device=device)
+    face, bary = 37, (0.2, 0.5, 0.3)
+    model, state = place_one_particle(surface, face, bary, device)
+    alpha = coverage_image(mesh, model, state, surface, 128, device)
+    assert alpha.max() > 0.9
+    rows, cols = np.nonzero(alpha > 0)
+    weights = alpha[rows, cols]
+    u = ((cols + 0.5) / 128 * weights).sum() / weights.sum()
+    v = (1.0 - (rows + 0.5) / 128) @ weights / weights.sum()
+    expected = np.asarray(bary) @ mesh.face_uvs[face]
+    assert np.allclose((u, v), expected, atol=1.0 / 128)
+
+
+def test_one_particle_on_a_seam_marks_both_sides_alike(device):
+    mesh = uv_sphere(segments=32, rings=16)
+    surface = Surface.from_mesh(mesh, device=device)
+    # a face touching the seam meridian u = 0 near the equator, particle on its seam edge
+    face = next(f for f in range(len(mesh.faces)) if np.isclose(mesh.face_uvs[f, :, 0].min(), 0.0)
+                and abs(mesh.face_uvs[f, :, 1].mean() - 0.5) < 0.07)
+    corners = np.flatnonzero(np.isclose(mesh.face_uvs[face, :, 0], 0.0))
+    bary = np.zeros(3)
+    bary[corners] = 1.0 / len(corners)
+    model, state = place_one_particle(surface, face, bary, device)
+    alpha = coverage_image(mesh, model, state, surface, 256, device)
+    row = int(np.argmax(alpha.max(axis=1)))
+    left, right = alpha[row, :8], alpha[row, -8:][::-1]
+    assert left[0] > 0.5 and right[0] > 0.5
+    # the footprint falls off the same way into both islands: no seam in the dye
+    assert np.allclose(left, right, atol=0.15)
+
+
+def test_same_seed_gives_the_same_images_and_another_seed_does_not(tmp_path):
+    images = {}
+    for name, seed in (("a", 1), ("b", 1), ("c", 2)):
+        bake(uv_sphere(), small_scene(seed=seed), out_dir=tmp_path / name, device="cpu")
+        images[name] = np.asarray(Image.open(tmp_path / name / "color.0003.png"))
+    assert np.array_equal(images["a"], images["b"])
+    assert not np.array_equal(images["a"], images["c"])
+
+
+def test_sequence_files_are_numbered_from_one_per_map(tmp_path):
+    result = bake(uv_sphere(), small_scene(maps=("color", "wetness")), out_dir=tmp_path, device="cpu")
+    names = sorted(p.name for p in result.files)
+    assert names == sorted(f"{m}.{i:04d}.png" for m in ("color", "wetness") for i in (1, 2, 3))
+    assert Image.open(tmp_path / "color.0001.png").mode == "RGBA"
+    assert Image.open(tmp_path / "wetness.0001.png").mode == "L"
+
+
+def test_report_has_timings_steps_passes_and_error_indicators(tmp_path):
+    result = bake(uv_sphere(), small_scene(), out_dir=tmp_path, device="cpu")
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report == json.loads(json.dumps(result.report, default=str))
+    assert report["status"] == "finished" and report["frames_written"] == 3
+    assert {"seed", "simulate", "bake", "wall"} <= set(report["timings_s"])
+    assert report["steps"]["steps"] > 0 and report["steps"]["dt_min"] <= report["steps"]["dt_max"]
+    errors = report["errors"]
+    assert errors["particles_lost"] == 0
+    assert 0.0 < errors["cfl_max"] < 1.0
+    assert 0.0 <= errors["density_compression_mean"] <= errors["density_compression_max"]
+
+
+def test_inviscid_scene_without_obstacles_runs_no_viscosity_or_obstacle_pass(tmp_path):
+    report = bake(uv_sphere(), small_scene(), out_dir=tmp_path, device="cpu").report
+    assert "viscosity" not in report["passes"] and "obstacles" not in report["passes"]
+    assert "rotation" not in report["passes"]
+    viscous = small_scene(fluids=[Fluid(viscosity=1e-3)])
+    assert "viscosity" in bake(uv_sphere(), viscous, out_dir=tmp_path / "v", device="cpu").report["passes"]
+
+
+def test_one_fluid_needs_no_dye_channels_and_unasked_maps_are_not_made(device):
+    mesh = uv_sphere()
+    surface = Surface.from_mesh(mesh, device=device)
+    scene = Scene(particle_count=100, maps=("color",))
+    model, state = seed_particles(surface, scene)
+    baker = Baker(surface, model, build_texel_map(mesh.face_uvs, 32, device=device), scene, mesh)
+    assert not baker.per_fluid and baker.texel_fluid_fraction.shape == (1, 1)
+    assert not baker.with_velocity and baker.texel_velocity.shape == (1,)
+    assert baker.stain is None and baker.wetness is None and baker.base_color is None
+    assert set(baker.bake(state)) == {"color"}
+
+
+def test_every_map_of_two_fluids(tmp_path):
+    scene = small_scene(fluids=[Fluid(name="red"), Fluid(name="blue")], maps=("color", "stain", "wetness",
+                                                                            "mask", "flow", "composite"))
+    result = bake(uv_sphere(), scene, out_dir=tmp_path, device="cpu")
+    stems = {p.name.split(".")[0] for p in result.files}
+    assert stems == {"color", "stain", "wetness", "mask_red", "mask_blue", "flow", "composite"}
+    red = np.asarray(Image.open(tmp_path / "mask_red.0001.png"), dtype=float)
+    blue = np.asarray(Image.open(tmp_path / "mask_blue.0001.png"), dtype=float)
+    assert red.max() > 200 and blue.max() > 200
+    assert (red * blue).mean() < 0.2 * max((red * red).mean(), (blue * blue).mean())  # two patches, apart
+
+
+def test_flow_map_points_down_the_uv_sphere_in_uv(tmp_path):
+    # fluid runs from the north pole toward the south: v decreases, so G < 0.5 where it flows
+    bake(uv_sphere(), small_scene(frames=6, maps=("flow", "color")), out_dir=tmp_path, device="cpu")
+    flow = np.asarray(Image.open(tmp_path / "flow.0006.png"), dtype=float) / 255.0
+    alpha = np.asarray(Image.open(tmp_path / "color.0006.png"))[..., 3] > 128
+    assert alpha.any()
+    assert np.median(flow[..., 1][alpha]) < 0.45
+
+
+def test_failed_bake_keeps_finished_frames_and_says_where_it_stopped(tmp_path, monkeypatch):
+    original = Simulation.advance_frame
+
+    def fail_at_frame_three(self, frame):
+        if frame == 3:
+            raise FlowtexError("simulated failure")
+        original(self, frame)
+
+    monkeypatch.setattr(Simulation, "advance_frame", fail_at_frame_three)
+    with pytest.raises(FlowtexError, match="simulated failure"):
+        bake(uv_sphere(), small_scene(frames=5), out_dir=tmp_path, device="cpu")
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["status"] == "failed" and report["frames_written"] == 2
+    assert "simulated failure" in report["error"]
+    assert sorted(p.name for p in tmp_path.glob("color.*.png")) == ["color.0001.png", "color.0002.png"]
+    assert not list(tmp_path.glob("*.part"))
+
+
+def test_generated_uvs_come_with_the_mesh_they_fit(tmp_path, shared_meshes):
+    result = bake(shared_meshes / "torus.obj", small_scene(frames=1), out_dir=tmp_path, device="cpu")
+    assert result.report["mesh"]["uvs_generated"]
+    import trimesh
+
+    written = trimesh.load(tmp_path / "mesh.obj", process=False)
+    assert len(written.faces) == 4608 and written.visual.uv is not None
+
+
+def test_repeating_uvs_are_rebaked_into_an_atlas_with_the_texture_kept(tmp_path, shared_meshes):
+    # BoxTextured's UVs run 0..6: its texture repeats, so flowtex bakes into an atlas of its own
+    result = bake(shared_meshes / "BoxTextured.glb", small_scene(frames=1, maps=("composite",)),
+                  out_dir=tmp_path, device="cpu")
+    assert result.report["mesh"]["uvs_generated"]
+    composite = np.asarray(Image.open(tmp_path / "composite.0001.png"), dtype=float)
+    # the asset's own texture shows through where there is no fluid, not a flat colour
+    assert composite.std(axis=(0, 1)).max() > 10

@@ -1,0 +1,82 @@
+"""The command line: every shared mesh bakes with no argument beyond size limits, bad input exits 2."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from flowtex.cli import main
+
+SHARED = ["spot_triangulated.obj", "spot_quadrangulated.obj", "bunny.off", "fuze.obj", "Duck.glb",
+          "BoxTextured.glb", "torus.obj", "tube.obj", "camelhead.off", "cube_no_bottom.obj", "capsule.obj"]
+FAST = ["-n", "2", "-r", "64", "-p", "120", "-q", "--device", "cpu"]
+
+
+@pytest.mark.parametrize("name", SHARED)
+def test_cli_bakes_every_shared_mesh(name, shared_meshes, tmp_path):
+    out = tmp_path / "out"
+    assert main(["bake", str(shared_meshes / name), "-o", str(out), *FAST]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "finished" and report["errors"]["particles_lost"] == 0
+    assert {p.name for p in out.glob("color.*.png")} == {"color.0001.png", "color.0002.png"}
+
+
+def run_cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "flowtex.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_missing_mesh_is_one_line_exit_2_no_traceback(tmp_path):
+    result = run_cli("bake", str(tmp_path / "nope.obj"), "-o", str(tmp_path / "o"))
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines()[-1].startswith("flowtex: error:")
+    assert "nope.obj" in result.stderr
+
+
+@pytest.mark.parametrize("content,suffix", [(b"", ".obj"), (b"hello", ".xyz"), (b"v 0 0 0\nv 1 0 0\n", ".obj")])
+def test_bad_mesh_files_exit_2(tmp_path, content, suffix):
+    path = tmp_path / f"bad{suffix}"
+    path.write_bytes(content)
+    assert main(["bake", str(path), "-o", str(tmp_path / "o"), "-q"]) == 2
+
+
+def test_debug_shows_the_traceback(tmp_path):
+    result = run_cli("bake", str(tmp_path / "nope.obj"), "--debug", cwd=tmp_path)
+    assert not list(tmp_path.glob("*_flowtex")), "no output folder for a mesh that cannot be read"
+    assert result.returncode == 2 and "Traceback" in result.stderr
+
+
+def test_unknown_option_and_bad_values_exit_2(tmp_path):
+    assert run_cli("bake", "x.obj", "--no-such-flag").returncode == 2
+    assert run_cli("bake", "x.obj", "--resolution", "big").returncode == 2
+    assert run_cli("bake", "x.obj", "--maps", "colour").returncode == 2
+    assert run_cli("bake", "x.obj", "--gravity", "1,2").returncode == 2
+
+
+def test_unwritable_output_folder_exits_2(tmp_path, shared_meshes):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    assert main(["bake", str(shared_meshes / "tube.obj"), "-o", str(blocker / "out"), *FAST]) == 2
+
+
+def test_options_reach_the_bake(tmp_path, shared_meshes):
+    out = tmp_path / "o"
+    code = main(["bake", str(shared_meshes / "tube.obj"), "-o", str(out), "-n", "3", "-r", "32", "-p", "80",
+                 "--fps", "12", "--fluids", "red,#2050ff", "--viscosity", "0.001", "--gravity", "0,0,-9.81",
+                 "--seed", "7", "--maps", "color,mask", "-q", "--device", "cpu"])
+    assert code == 0
+    report = json.loads((out / "report.json").read_text())
+    scene = report["scene"]
+    assert (scene["frames"], scene["fps"], scene["resolution"], scene["seed"]) == (3, 12.0, 32, 7)
+    assert scene["gravity"] == [0.0, 0.0, -9.81] and scene["maps"] == ["color", "mask"]
+    assert [f["name"] for f in report["particles"]["fluids"]] == ["fluid1", "fluid2"]
+    assert "viscosity" in report["passes"]
+    assert (out / "mask_fluid2.0003.png").exists()
+
+
+def test_summary_names_what_was_written(tmp_path, shared_meshes):
+    result = run_cli("bake", str(shared_meshes / "tube.obj"), "-o", str(tmp_path / "o"), "-n", "2", "-r", "32",
+                     "-p", "60", "--device", "cpu")
+    assert result.returncode == 0, result.stderr
+    assert "wrote 6 images" in result.stderr and "particles lost 0" in result.stderr
