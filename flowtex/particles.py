@@ -16,6 +16,7 @@ from scipy.spatial import cKDTree
 
 from flowtex.errors import FlowtexError
 from flowtex.images import srgb_to_linear
+from flowtex.obstacles import Obstacles
 from flowtex.scene import Fluid, Scene, Source
 from flowtex.sph import poly6_constant
 from flowtex.state import State
@@ -115,6 +116,8 @@ def seed_particles(surface: Surface, scene: Scene) -> tuple[ParticleModel, State
     centers = _top_centers(surface, up, top_count)
 
     taken = PoissonDisk(MIN_DISTANCE_PER_SPACING * spacing)
+    # no particle starts inside an obstacle
+    solids = Obstacles.build(surface, scene.obstacles) if scene.obstacles else None
     faces, barys, fluids = [], [], []
     top_index = 0
     for i, (fluid, region) in enumerate(zip(scene.fluids, regions)):
@@ -127,6 +130,8 @@ def seed_particles(surface: Surface, scene: Scene) -> tuple[ParticleModel, State
         else:
             face, bary, points = sampler.within(region.contains, spacing)
             order = np.arange(len(face))
+        if solids is not None:
+            order = order[~solids.inside(face[order], bary[order], points[order])]
         keep = taken.accept(points[order], limit=counts[i])
         chosen = order[keep]
         if len(chosen) == 0:
