@@ -108,6 +108,9 @@ def enforce_obstacles(
     if wp.length(outward) == 0.0:
         return
     face = face_before[i]
+    before = point_on_face(points, faces[face], bary_before[i])
+    if wp.length(solid_outward_normal(obstacles, face_jacobian, before, face, bary_before[i])) > 0.0:
+        return  # it was inside already (the obstacle covers its start): let it walk out
     n = face_normal[face]
     outward = outward - wp.dot(outward, n) * n
     if wp.length(outward) > 0.0:
@@ -117,7 +120,7 @@ def enforce_obstacles(
     v = v - wp.min(wp.dot(v, outward), 0.0) * outward
     particle_face[i] = face
     particle_bary[i] = bary_before[i]
-    particle_x[i] = point_on_face(points, faces[face], bary_before[i])
+    particle_x[i] = before
     particle_v[i] = v
 
 

@@ -1,11 +1,11 @@
 """Simulation: fluid under gravity settles where a closed surface is lowest, stays on the surface,
 runs only the passes its scene needs, respects obstacles, and is deterministic and unit-free."""
 
+import dataclasses
 import functools
 
 import numpy as np
 import pytest
-import warp as wp
 
 from flowtex.mesh_io import load_mesh
 from flowtex.particles import seed_particles, surface_points
@@ -90,11 +90,11 @@ def test_fluid_released_on_a_sphere_pools_at_the_bottom(device):
     assert np.mean(x[:, 1] < -0.5) > 0.9
     # At rest the fluid covers the area it started on (scene.coverage of the sphere, at its
     # rest density), now around the south pole: a cap of height 2 coverage r, reaching up to
-    # y = -(1 - 2 coverage) r. Allow two spacings for the compression of the pool's floor
-    # being uneven and for the free edge (measured: highest particle at y = -0.79).
+    # y = -(1 - 2 coverage) r = -0.76 r. Allow two spacings for the ragged free edge
+    # (measured: highest particle at y = -0.79 r, the pool a little compressed).
     rim = -(1.0 - 2.0 * scene.coverage)
     assert x[:, 1].max() < rim + 2.0 * particles.spacing
-    # settled: far slower than the speed at which paint runs down a wall (measured: 1%)
+    # settled: far slower than the speed at which paint runs down a wall (measured: 1.4%)
     terminal_speed = float(particles.host_fluid["terminal_speed"][0])
     assert speed.mean() < 0.05 * terminal_speed
 
@@ -108,17 +108,14 @@ def test_run_loses_no_particle_stays_finite_and_within_the_cfl_limit(device):
     assert_particles_on_surface(simulation)
 
 
-@pytest.mark.parametrize("name, source", [
-    # down a side of the open box (the top is flat) onto the wall of its open rim at y = -1
-    ("cube_no_bottom.obj", Source(kind="sphere", center=(1.0, 0.5, 0.0), radius=0.5)),
-    # over 200 degenerate slivers at the poles
-    ("capsule.obj", Source(kind="top")),
-    # genus one, with UVs made by xatlas
-    ("torus.obj", Source(kind="top")),
-], ids=["cube_no_bottom", "capsule", "torus"])
-def test_fluid_stays_on_open_degenerate_and_holed_meshes(device, shared_meshes, name, source):
+@pytest.mark.parametrize("name", [
+    "spot_triangulated.obj",  # 288 UV seam edges between 13 islands
+    "capsule.obj",  # 200 degenerate slivers at the poles
+    "torus.obj",  # genus one, with UVs made by xatlas
+])
+def test_fluid_stays_on_seamed_degenerate_and_holed_meshes(device, shared_meshes, name):
     surface = Surface.from_mesh(load_mesh(shared_meshes / name), device=device)
-    simulation = start(surface, small_scene(fluids=[Fluid(source=source)]))
+    simulation = start(surface, small_scene())
     start_x = simulation.state.particle_x.numpy().copy()
     run_frames(simulation, 12)
 
@@ -144,6 +141,27 @@ def test_fluid_running_down_an_open_box_collects_on_its_rim_without_falling_off(
     assert x[:, 1].max() < -0.5
     assert x[:, 1].min() >= -1.0 - 1e-5
     assert x[:, 1].min() < -1.0 + 1e-4
+
+
+def test_fluid_on_a_slanted_open_border_runs_along_it_into_the_low_corner_and_settles(device):
+    # the upright square turned 20 degrees about Z: its bottom border slopes down towards x = -0.5
+    # (in the square's own frame), where the fluid must collect
+    turn = np.radians(20.0)
+    rotation = np.array([[np.cos(turn), -np.sin(turn), 0.0], [np.sin(turn), np.cos(turn), 0.0], [0.0, 0.0, 1.0]])
+    mesh = plane(1.0, 32)
+    surface = Surface.from_mesh(dataclasses.replace(mesh, points=mesh.points @ rotation.T), device=device)
+    scene = small_scene(particle_count=100,
+                        fluids=[Fluid(source=Source(kind="sphere", center=tuple(rotation @ [0.3, 0.2, 0.0]), radius=0.1))])
+    simulation = run_frames(start(surface, scene), 60)
+    x = simulation.state.particle_x.numpy() @ rotation
+    speed = np.linalg.norm(simulation.state.particle_v.numpy(), axis=1)
+
+    assert simulation.stats.lost_particles == 0
+    assert np.mean(x[:, 1] < -0.5 + 1e-4) > 0.2
+    # with slip walls (walk fixed) measured: mean x = -0.30 and mean speed 0.005 after 2.5 s
+    assert x[:, 0].mean() < -0.25
+    terminal_speed = float(simulation.particles.host_fluid["terminal_speed"][0])
+    assert speed.mean() < 0.05 * terminal_speed
 
 
 # --- passes ------------------------------------------------------------------------------------
@@ -221,6 +239,19 @@ def test_fluid_poured_onto_an_obstacle_flows_around_it_without_entering(device):
     assert min(closest) < radius + simulation.particles.spacing
     assert np.mean(simulation.state.particle_x.numpy()[:, 1] < -radius) > 0.5
     assert simulation.stats.lost_particles == 0
+
+
+def test_fluid_whose_source_overlaps_an_obstacle_is_not_held_inside_it(device):
+    # enforce_obstacles sends a particle back to where it was, so one that started inside a
+    # solid would stay there for good: seeding must leave the solid empty
+    surface = Surface.from_mesh(plane(1.0, 32), device=device)
+    center, radius = np.array([0.0, 0.2, 0.0]), 0.1
+    scene = small_scene(fluids=[Fluid(source=Source(kind="sphere", center=tuple(center), radius=0.2))],
+                        obstacles=[Obstacle(kind="sphere", center=tuple(center), radius=radius)])
+    simulation = run_frames(start(surface, scene), 12)
+
+    inside = np.linalg.norm(simulation.state.particle_x.numpy() - center, axis=1) < radius
+    assert inside.sum() == 0
 
 
 # --- determinism and units ---------------------------------------------------------------------

@@ -107,7 +107,10 @@ def assert_valid_points_on_surface(surface: Surface, path: Path, tangent_rtol: f
     np.testing.assert_allclose(path.bary.sum(axis=-1), 1.0, atol=1e-5)
     np.testing.assert_allclose(path.x, points_at(surface, path.face, path.bary), atol=1e-5 * surface.stats.diagonal)
     normal_part = np.abs(np.einsum("nsd,nsd->ns", path.v, surface.host_face_normal[path.face]))
-    assert np.all(normal_part <= tangent_rtol * np.linalg.norm(path.v, axis=-1) + 1e-12)
+    speed = np.linalg.norm(path.v, axis=-1)
+    # a velocity that walls stopped is rounding noise of the starting speed, in any direction
+    start_speed = np.linalg.norm(path.v0, axis=-1)[:, None]
+    assert np.all(normal_part <= tangent_rtol * np.maximum(speed, start_speed))
 
 
 def random_tangent_starts(surface: Surface, count: int, rng: np.random.Generator):
@@ -153,10 +156,10 @@ SPHERE_STARTS = [
 # One revolution of a unit circle in steps much shorter than the faces (about 0.1 across on the
 # 64 x 32 sphere), so each path crosses a few hundred edges.
 REVOLUTION_STEPS = 1256
-# Measured on the 64 x 32 sphere with SPHERE_STARTS: at most 0.019 off the great circle's plane
-# and 0.019 from the start after one revolution; on 128 x 64 at most 0.0040 and 0.0039.
-# A geodesic of the inscribed polyhedron bends at every vertex's angle defect; paths passing
-# close to the high-valence pole vertices bend most.
+# Measured on the 64 x 32 sphere with SPHERE_STARTS: at most 0.027 r off the great circle's
+# plane and 0.027 r from the start after one revolution; on 128 x 64 at most 0.0083 r and
+# 0.0073 r. A geodesic of the inscribed polyhedron bends at every vertex's angle defect; paths
+# passing close to the high-valence pole vertices bend most.
 GREAT_CIRCLE_DEVIATION_64 = 0.04
 RETURN_DISTANCE_64 = 0.04
 
@@ -167,7 +170,7 @@ def locate_on_sphere(surface: Surface, directions: np.ndarray):
     a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
     faces, barys = [], []
     for d in directions:
-        # Cramer's rule for t d = a + u (b - a) + v (c - a), every face at once
+        # Moller-Trumbore: solve t d = a + u (b - a) + v (c - a) for every face at once
         e1, e2 = b - a, c - a
         p = np.cross(d, e2)
         det = np.einsum("fd,fd->f", e1, p)
@@ -234,8 +237,8 @@ def test_great_circle_deviation_shrinks_on_a_finer_sphere(device):
     deviation_coarse, deviation_fine = great_circle_deviation(coarse), great_circle_deviation(fine)
     return_coarse = np.linalg.norm(coarse.x[:, -1] - coarse.x0, axis=1)
     return_fine = np.linalg.norm(fine.x[:, -1] - fine.x0, axis=1)
-    # halving the faces' size cuts the error by about 4 (measured 4.8 and 4.9 on the worst
-    # path); ask for a factor of 2
+    # halving the faces' size cuts the errors by 3 to 4 (measured: 3.3 on the largest
+    # deviation, 3.1 on the mean, 3.7 on the return distance); ask for a factor of 2
     assert deviation_fine.max() < 0.5 * deviation_coarse.max()
     assert deviation_fine.mean() < 0.5 * deviation_coarse.mean()
     assert return_fine.max() < 0.5 * return_coarse.max()
@@ -323,9 +326,9 @@ def test_walker_launched_across_a_uv_seam_continues_smoothly_onto_the_other_isla
     bend = angle_degrees(normals[:, 1:], normals[:, :-1])
     velocities = np.concatenate([velocity[:, None], path.v], axis=1)
     turn = angle_degrees(velocities[:, 1:], velocities[:, :-1])
-    assert np.all(turn <= bend + 0.01)
+    assert np.all(turn <= bend + 0.01)  # measured: at most 0.004 degrees over
     # where spot is smooth (faces within 10 degrees of each other along the way) successive
-    # 3D displacements stay within 15 degrees of each other (measured: at most 9.4)
+    # 3D displacements stay within 15 degrees of each other (measured: at most 8.2 on 47 paths)
     displacement = np.diff(np.concatenate([path.x0[:, None], path.x], axis=1), axis=1)
     chord_turn = angle_degrees(displacement[:, 1:], displacement[:, :-1]).max(axis=1)
     smooth = bend.max(axis=1) < 10.0
@@ -380,6 +383,40 @@ def locate_on_floor(surface: Surface, point) -> tuple[int, np.ndarray]:
     raise AssertionError(f"{point} is not on the floor")
 
 
+def turned_floor(device: str, seed: int) -> tuple[Surface, np.ndarray, np.ndarray]:
+    """floor_plane turned by a random rotation R and shifted by t; returns it, R and t."""
+    rng = np.random.default_rng(seed)
+    rotation, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    rotation *= np.sign(np.linalg.det(rotation))
+    shift = rng.normal(size=3)
+    mesh = plane(1.0, divisions=8, upright=False)
+    turned = dataclasses.replace(mesh, points=mesh.points @ rotation.T + shift)
+    return Surface.from_mesh(turned, device=device), rotation, shift
+
+
+@pytest.mark.parametrize("seed", [None, 3])
+def test_walk_on_a_flat_grid_is_a_straight_line_through_vertices_and_along_edges(device, seed):
+    floor = floor_plane(device)
+    surface, rotation, shift = (floor, np.eye(3), np.zeros(3)) if seed is None else turned_floor(device, seed)
+    # from every corner of every face at the grid's interior vertices, along the edges, the
+    # diagonals and a few other headings: the rounding cases of exit tests at vertices
+    faces, corners = np.nonzero(np.abs(floor.host_points[floor.host_faces][..., [0, 2]]).max(axis=-1) <= 0.2)
+    headings = np.radians([0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0, 30.0, 63.4349488, 200.0])
+    faces, corners = np.repeat(faces, len(headings)), np.repeat(corners, len(headings))
+    heading = np.tile(headings, len(faces) // len(headings))
+    direction = np.stack([np.cos(heading), np.zeros_like(heading), np.sin(heading)], axis=1)
+    bary = np.zeros((len(faces), 3))
+    bary[np.arange(len(faces)), corners] = 1.0
+    start = floor.host_points[floor.host_faces[faces, corners]]
+    for dt, steps in [(0.27, 1), (0.03, 9)]:
+        path = walk_paths(surface, faces, bary, direction @ rotation.T, dt, steps)
+
+        assert_valid_points_on_surface(surface, path)
+        # measured: within 2e-7 of the exact end
+        np.testing.assert_allclose((path.x[:, -1] - shift) @ rotation, start + 0.27 * direction, atol=2e-6)
+        np.testing.assert_allclose(np.linalg.norm(path.v, axis=-1), 1.0, rtol=1e-5)
+
+
 def test_open_border_stops_the_normal_motion_and_keeps_the_motion_along_it(device):
     surface = floor_plane(device)
     assert surface.stats.border_edge_count == 32
@@ -406,6 +443,25 @@ def test_particle_driven_into_a_corner_stops_in_it(device):
     np.testing.assert_allclose(path.v[0, -1], 0.0, atol=1e-6)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_open_border_is_a_slip_wall_in_any_orientation(device, seed):
+    # the exact solution of the axis-aligned test, on the same floor turned about an arbitrary axis
+    surface, rotation, shift = turned_floor(device, seed)
+    rng = np.random.default_rng(seed)
+    count = 200
+    start = np.stack([rng.uniform(-0.45, 0.45, count), np.zeros(count), rng.uniform(-0.45, 0.45, count)], axis=1)
+    heading = rng.uniform(-1.2, 1.2, count)
+    velocity = np.stack([np.cos(heading), np.zeros(count), np.sin(heading)], axis=1)
+    face, bary = zip(*(locate_on_floor(floor_plane(device), point) for point in start))
+    for dt, steps in [(2.0, 1), (0.01, 200)]:
+        path = walk_paths(surface, face, bary, velocity @ rotation.T, dt, steps)
+
+        assert_valid_points_on_surface(surface, path)
+        # each wall stops one coordinate, so the end is the free end clamped to the square
+        end = np.clip(start + 2.0 * velocity, -0.5, 0.5)
+        np.testing.assert_allclose((path.x[:, -1] - shift) @ rotation, end, atol=1e-4)
+
+
 # --- robustness -------------------------------------------------------------------------------
 
 
@@ -418,8 +474,9 @@ def test_no_walk_leaves_the_surface(device, shared_meshes, name):
     path = walk_paths(surface, face, bary, velocity * speed[:, None], mean_edge_length(surface), 5)
 
     assert_valid_points_on_surface(surface, path)
-    # walls may only take speed away; on a closed surface none is lost
+    # walls may only take speed away; on a closed surface none is lost, but for float32
+    # rounding of each turn, a few 1e-7 per edge crossed (measured: 8e-6 after up to 40 on capsule)
     path_speed = np.linalg.norm(path.v, axis=-1)
-    assert np.all(path_speed <= speed[:, None] * (1.0 + 1e-5))
+    assert np.all(path_speed <= speed[:, None] * (1.0 + 2e-5))
     if surface.stats.border_edge_count == 0 and surface.stats.nonmanifold_edge_count == 0:
-        np.testing.assert_allclose(path_speed, np.broadcast_to(speed[:, None], path_speed.shape), rtol=1e-5)
+        np.testing.assert_allclose(path_speed, np.broadcast_to(speed[:, None], path_speed.shape), rtol=2e-5)

@@ -92,8 +92,12 @@ def walk_on_surface(
         inward = inward_edge_normal(a, b, points[face[exit_corner]])
         next_face = face_adjacent[w.face][exit_corner]
         if next_face < 0:
-            w.displacement = w.displacement - wp.min(wp.dot(w.displacement, inward), 0.0) * inward
-            w.velocity = w.velocity - wp.min(wp.dot(w.velocity, inward), 0.0) * inward
+            # clip against the same gradient the exit test reads, or rounding off the axes
+            # leaves a sliver of outward motion that exits through the wall again and again
+            wall = face_bary_grad[w.face][exit_corner]
+            wall_sq = wp.dot(wall, wall)
+            w.displacement = w.displacement - (wp.min(wp.dot(w.displacement, wall), 0.0) / wall_sq) * wall
+            w.velocity = w.velocity - (wp.min(wp.dot(w.velocity, wall), 0.0) / wall_sq) * wall
         else:
             other = faces[next_face]
             to_a = corner_of_vertex(other, face[corner_a])

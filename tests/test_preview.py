@@ -1,0 +1,169 @@
+import dataclasses
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+from trimesh.visual.material import PBRMaterial
+
+from flowtex.bake import bake
+from flowtex.errors import FlowtexError
+from flowtex.images import to_8bit
+from flowtex.mesh_io import Material, load_mesh
+from flowtex.preview import Renderer, render_previews, render_view
+from flowtex.primitives import plane, uv_sphere
+from flowtex.scene import Fluid, Scene, Source
+
+BACKGROUND = (0.18, 0.18, 0.2)
+SIZE = 96
+
+
+def left_half_texture(color, size=64):
+    """An RGBA texture in the bake UVs: ``color`` where u < 0.5, transparent elsewhere."""
+    texture = np.zeros((size, size, 4), dtype=np.uint8)
+    texture[:, : size // 2] = (*color, 255)
+    return texture
+
+
+def pixels(image, x_fraction, y_fraction, radius=2):
+    """The pixels of a small square around a point given as fractions of the width and height, shape (n, 3)."""
+    height, width = image.shape[:2]
+    x, y = round(x_fraction * width), round(y_fraction * height)
+    return image[y - radius : y + radius + 1, x - radius : x + radius + 1].reshape(-1, 3).astype(int)
+
+
+def assert_red(values):
+    assert (values[:, 0] > 150).all() and (values[:, 1:] < 60).all(), values
+
+
+def assert_grey(values):
+    assert (values > 150).all() and (np.ptp(values, axis=1) < 12).all(), values
+
+
+def assert_background(values):
+    np.testing.assert_allclose(values, np.broadcast_to(to_8bit(np.asarray(BACKGROUND)), values.shape), atol=1)
+
+
+def two_boxes_glb(path):
+    """A GLB with a red box at x = -1 and a blue one at x = +1, one part each."""
+    scene = trimesh.Scene()
+    for name, x, color in (("left", -1.0, [230, 40, 40, 255]), ("right", 1.0, [40, 60, 230, 255])):
+        box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+        box.apply_translation((x, 0.0, 0.0))
+        box.visual = trimesh.visual.TextureVisuals(material=PBRMaterial(name=name, baseColorFactor=color))
+        scene.add_geometry(box, geom_name=name)
+    scene.export(path)
+    return path
+
+
+def test_dye_shows_where_the_texture_puts_it(device):
+    # Seen from +Z, the upright plane's u = 0 edge is on the left of the image; at yaw 180 it is on the right.
+    front = render_view(plane(), left_half_texture((255, 0, 0)), width=SIZE, height=SIZE, yaw_deg=0.0,
+                        pitch_deg=0.0, background=BACKGROUND, device=device)
+    back = render_view(plane(), left_half_texture((255, 0, 0)), width=SIZE, height=SIZE, yaw_deg=180.0,
+                       pitch_deg=0.0, background=BACKGROUND, device=device)
+
+    assert front.shape == (SIZE, SIZE, 3) and front.dtype == np.uint8
+    assert_red(pixels(front, 0.35, 0.5))
+    assert_grey(pixels(front, 0.65, 0.5))
+    assert_red(pixels(back, 0.65, 0.5))
+    assert_grey(pixels(back, 0.35, 0.5))
+    for image in (front, back):
+        assert_background(pixels(image, 0.05, 0.05))
+        assert_background(pixels(image, 0.95, 0.5))
+
+
+def test_preview_of_a_bake_has_the_dye_where_the_bake_put_it(tmp_path, device):
+    # One frame shows the fluid where it starts: over the left half of the plane's UVs.
+    paint = Fluid(name="paint", color=(0.1, 0.3, 0.9), source=Source(kind="uv_rect", rect=(0.0, 0.0, 0.5, 1.0)))
+    scene = Scene(frames=1, resolution=64, particle_count=400, fluids=[paint])
+    bake(plane(), scene, out_dir=tmp_path, device="cpu")
+    texture = np.asarray(Image.open(tmp_path / "color.0001.png"))
+
+    image = render_view(plane(), texture, width=SIZE, height=SIZE, yaw_deg=0.0, pitch_deg=0.0, device=device)
+
+    dyed, clean = pixels(image, 0.3, 0.5), pixels(image, 0.7, 0.5)
+    assert (dyed[:, 2] > dyed[:, 0] + 80).all(), dyed
+    assert_grey(clean)
+
+
+def test_dye_is_laid_over_the_assets_own_texture(device):
+    green = Image.new("RGB", (4, 4), (0, 200, 0))
+    mesh = plane()
+    mesh = dataclasses.replace(mesh, source_face_uvs=mesh.face_uvs,
+                               materials=(Material(name="grass", base_color=(1, 1, 1, 1), base_texture=green),))
+
+    image = render_view(mesh, left_half_texture((255, 0, 0)), width=SIZE, height=SIZE, yaw_deg=0.0, pitch_deg=0.0,
+                        device=device)
+
+    assert_red(pixels(image, 0.35, 0.5))
+    own = pixels(image, 0.65, 0.5)
+    assert (own[:, 1] > 120).all() and (own[:, [0, 2]] < 40).all(), own
+
+
+def test_mesh_without_texture_renders_its_base_colour(device):
+    renderer = Renderer(uv_sphere(), device=device)
+    view = renderer.cast(SIZE, SIZE, 30.0, 20.0)
+
+    image = renderer.shade(view, None, BACKGROUND)
+
+    for values in (view.bake_uv, view.base, view.light, view.highlight):
+        assert np.isfinite(values).all()
+    assert_grey(pixels(image, 0.5, 0.5))
+    assert_background(pixels(image, 0.03, 0.03))
+
+
+def test_every_mesh_of_a_file_is_rendered_in_its_own_material(tmp_path, device):
+    mesh = load_mesh(two_boxes_glb(tmp_path / "boxes.glb"))
+    assert len(mesh.part_names) == 2
+
+    image = render_view(mesh, None, width=SIZE, height=SIZE, yaw_deg=0.0, pitch_deg=0.0, device=device)
+
+    left, right = pixels(image, 0.3, 0.5), pixels(image, 0.7, 0.5)
+    assert (left[:, 0] > left[:, 2] + 60).all(), left
+    assert (right[:, 2] > right[:, 0] + 60).all(), right
+    assert_background(pixels(image, 0.5, 0.5, radius=1))
+
+
+def test_previews_of_a_bake_are_written(tmp_path, device):
+    bake(uv_sphere(), Scene(frames=3, resolution=64, particle_count=150), out_dir=tmp_path, device="cpu")
+
+    written = render_previews(tmp_path, mesh=uv_sphere(), size=SIZE, device=device)
+
+    names = [path.name for path in written]
+    assert names == ["preview_0.png", "preview_1.png", "preview_2.png", "preview_3.png", "preview.gif",
+                     "contact_sheet.png"]
+    assert all(path.parent == tmp_path and path.is_file() for path in written)
+    assert not list(tmp_path.glob("*.part"))
+    for path in written[:4]:
+        with Image.open(path) as image:
+            assert image.size == (SIZE, SIZE) and image.mode == "RGB"
+    with Image.open(tmp_path / "preview.gif") as animation:
+        assert animation.n_frames == 3 and animation.size == (SIZE, SIZE)
+    with Image.open(tmp_path / "contact_sheet.png") as sheet:
+        # three 64-texel thumbnails in a 2 x 2 grid with 4-pixel gaps
+        assert sheet.size == (2 * 68 + 4, 2 * 68 + 4)
+
+
+def test_previews_load_the_baked_mesh_file(tmp_path, device):
+    out_dir = tmp_path / "out"
+    bake(two_boxes_glb(tmp_path / "boxes.glb"), Scene(frames=2, resolution=32, particle_count=100),
+         out_dir=out_dir, device="cpu")
+
+    written = render_previews(out_dir, views=1, size=32, device=device)
+
+    assert [path.name for path in written] == ["preview_0.png", "preview.gif", "contact_sheet.png"]
+
+
+def test_previews_of_a_generated_mesh_need_the_mesh(tmp_path):
+    bake(uv_sphere(), Scene(frames=1, resolution=32, particle_count=100), out_dir=tmp_path, device="cpu")
+
+    with pytest.raises(FlowtexError, match="pass the mesh"):
+        render_previews(tmp_path)
+    with pytest.raises(FlowtexError, match="960 faces"):
+        render_previews(tmp_path, mesh=plane())
+
+
+def test_previews_need_a_bake_folder(tmp_path):
+    with pytest.raises(FlowtexError, match="report.json"):
+        render_previews(tmp_path, mesh=plane())
