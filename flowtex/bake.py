@@ -37,11 +37,13 @@ class BakeResult:
         out_dir: The output folder.
         files: Every image written, in order.
         report: The report's content (also written to ``out_dir/report.json``).
+        mesh: The mesh as baked, with the UVs the images fit (for USD export and previews).
     """
 
     out_dir: Path
     files: list[Path]
     report: dict = field(repr=False)
+    mesh: MeshData = field(repr=False)
 
     @property
     def report_path(self) -> Path:
@@ -210,7 +212,7 @@ def bake(
         if "simulation" in locals() and report.get("particles"):
             report.update(_measurements(simulation))
         _write_report(out_dir, report)
-    return BakeResult(out_dir=out_dir, files=list(writer.written), report=report)
+    return BakeResult(out_dir=out_dir, files=list(writer.written), report=report, mesh=mesh)
 
 
 def _prepare_folder(out_dir: Path) -> None:
@@ -235,7 +237,7 @@ def _version() -> str:
 def _describe(mesh, surface, particles, scene, simulation, baker) -> dict:
     fluid = particles.host_fluid
     return {
-        "mesh": {"source": str(mesh.source), "parts": list(mesh.part_names), "uvs_generated": mesh.uvs_generated,
+        "mesh": {"source": str(mesh.source.absolute()) if mesh.source.is_file() else str(mesh.source), "parts": list(mesh.part_names), "uvs_generated": mesh.uvs_generated,
                  "notes": list(mesh.notes), **surface.stats.__dict__},
         "scene": {"frames": scene.frames, "fps": scene.fps, "resolution": scene.resolution, "maps": list(scene.maps),
                   "seed": scene.seed, "solver": scene.solver, "gravity": list(scene.gravity),

@@ -55,12 +55,23 @@ def eval_texel_points(
     texel_normal[t] = face_normal[face]
 
 
+@wp.func
+def distance_to_segment(x: wp.vec3, a: wp.vec3, b: wp.vec3):
+    ab = b - a
+    length_sq = wp.dot(ab, ab)
+    s = float(0.0)
+    if length_sq > 0.0:
+        s = wp.clamp(wp.dot(x - a, ab) / length_sq, 0.0, 1.0)
+    return wp.length(x - (a + s * ab))
+
+
 @wp.kernel
 def splat_particles_to_texels(
     texel_grid: wp.uint64,
     texel_x: wp.array(dtype=wp.vec3),
     texel_normal: wp.array(dtype=wp.vec3),
     particle_x: wp.array(dtype=wp.vec3),
+    previous_x: wp.array(dtype=wp.vec3),
     particle_v: wp.array(dtype=wp.vec3),
     particle_face: wp.array(dtype=wp.int32),
     particle_fluid: wp.array(dtype=wp.int32),
@@ -70,13 +81,18 @@ def splat_particles_to_texels(
     poly6: float,
     per_fluid: int,
     with_velocity: int,
+    with_trail: int,
     texel_fraction: wp.array(dtype=float),
     texel_fluid_fraction: wp.array2d(dtype=float),
     texel_velocity: wp.array(dtype=wp.vec3),
+    texel_trail: wp.array(dtype=float),
+    texel_trail_fluid: wp.array2d(dtype=float),
 ):
     """Fluid fraction :math:`\\phi(x_t) = \\sum_j (m_j / \\rho_{0,j}) W_{poly6}(|x_t - x_j|)` at each
     texel's point x_t, split by fluid when ``per_fluid``, with the fraction-weighted velocity
-    when ``with_velocity``.
+    when ``with_velocity``; with ``with_trail`` also the same sum over the distance from x_t to
+    each particle's path since the last frame, so stains and wetness have no gaps where a
+    particle moved more than h in a frame.
 
     The sum runs from the particles' side: texel points never move, so they sit in a hash
     grid built once, and each particle adds itself to the texels within its reach. That is one
@@ -88,15 +104,28 @@ def splat_particles_to_texels(
     fluid = particle_fluid[p]
     volume = fluid_volume[fluid]
     v = particle_v[p]
-    for t in wp.hash_grid_query(texel_grid, x, radius):
+    start = x
+    if with_trail:
+        start = previous_x[p]
+    center = 0.5 * (x + start)
+    for t in wp.hash_grid_query(texel_grid, center, radius + 0.5 * wp.length(x - start)):
+        if wp.dot(n, texel_normal[t]) < FACING_COS:
+            continue
         r = wp.length(texel_x[t] - x)
-        if r < radius and wp.dot(n, texel_normal[t]) >= FACING_COS:
+        if r < radius:
             w = volume * w_poly6(r, radius, poly6)
             wp.atomic_add(texel_fraction, t, w)
             if per_fluid:
                 wp.atomic_add(texel_fluid_fraction, t, fluid, w)
             if with_velocity:
                 wp.atomic_add(texel_velocity, t, w * v)
+        if with_trail:
+            r_path = distance_to_segment(texel_x[t], start, x)
+            if r_path < radius:
+                w_path = volume * w_poly6(r_path, radius, poly6)
+                wp.atomic_add(texel_trail, t, w_path)
+                if per_fluid:
+                    wp.atomic_add(texel_trail_fluid, t, fluid, w_path)
 
 
 def smoothstep(edge0: float, edge1: float, x: np.ndarray) -> np.ndarray:
@@ -154,6 +183,13 @@ class Baker:
         self.texel_fluid_fraction = wp.zeros((self.texel_count, particles.fluid_count) if self.per_fluid else (1, 1),
                                              dtype=wp.float32, device=device)
         self.texel_velocity = wp.zeros(self.texel_count if self.with_velocity else 1, dtype=wp.vec3, device=device)
+        self.with_trail = "stain" in self.maps or "wetness" in self.maps
+        self.texel_trail = wp.zeros(self.texel_count if self.with_trail else 1, dtype=wp.float32, device=device)
+        self.texel_trail_fluid = wp.zeros((self.texel_count, particles.fluid_count) if self.with_trail and self.per_fluid
+                                          else (1, 1), dtype=wp.float32, device=device)
+        # where each particle was at the last bake; the first bake sees no motion
+        self.previous_x = wp.zeros(particles.particle_count if self.with_trail else 1, dtype=wp.vec3, device=device)
+        self._first_bake = True
         self.flow_uv_of_velocity = self._flow_frames(texel_map) if self.with_velocity else None
         self.base_color = _base_colors(mesh, texel_map, self.covered) if "composite" in self.maps else None
 
@@ -168,17 +204,25 @@ class Baker:
     def gather(self, state: State) -> None:
         """Sums the particles of ``state`` at every covered texel (on the device)."""
         device = self.surface.device
-        for accumulator in (self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity):
+        for accumulator in (self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity, self.texel_trail,
+                            self.texel_trail_fluid):
             accumulator.zero_()
+        if self.with_trail and self._first_bake:
+            self.previous_x.assign(state.particle_x)
+        self._first_bake = False
         wp.launch(
             splat_particles_to_texels,
             dim=self.particles.particle_count,
-            inputs=[self.texel_grid.id, self.texel_x, self.texel_normal, state.particle_x, state.particle_v,
-                    state.particle_face, self.particles.particle_fluid, self.surface.face_normal, self.fluid_volume,
-                    self.radius, self._poly6, int(self.per_fluid), int(self.with_velocity)],
-            outputs=[self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity],
+            inputs=[self.texel_grid.id, self.texel_x, self.texel_normal, state.particle_x, self.previous_x,
+                    state.particle_v, state.particle_face, self.particles.particle_fluid, self.surface.face_normal,
+                    self.fluid_volume, self.radius, self._poly6, int(self.per_fluid), int(self.with_velocity),
+                    int(self.with_trail)],
+            outputs=[self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity, self.texel_trail,
+                     self.texel_trail_fluid],
             device=device,
         )
+        if self.with_trail:
+            self.previous_x.assign(state.particle_x)
 
     def bake(self, state: State) -> dict[str, np.ndarray]:
         """The maps of one frame, as 8-bit images keyed by file stem ("color", "mask_paint", ...).
@@ -191,10 +235,7 @@ class Baker:
         active = np.flatnonzero(fraction > COVERAGE_EDGE[0])
         alpha = smoothstep(*COVERAGE_EDGE, fraction[active]).astype(np.float32)
         shares = self.texel_fluid_fraction.numpy()[active] if self.per_fluid else None
-        if self.per_fluid:
-            dye = (shares / shares.sum(axis=1, keepdims=True)) @ self.fluid_colors
-        else:
-            dye = np.broadcast_to(self.fluid_colors[0], (len(active), 3))
+        dye = self._dye(shares, len(active))
         maps: dict[str, np.ndarray] = {}
         if "color" in self.maps:
             color = self._frame_buffer("color", 4)
@@ -202,18 +243,24 @@ class Baker:
             color[active, :3] = linear_to_srgb8(dye)
             color[active, 3] = to_8bit(alpha)
             maps["color"] = self._image(color)
+        if self.with_trail:
+            # stain and wetness follow each particle's whole path since the last frame
+            trail_fraction = self.texel_trail.numpy()
+            trail = np.flatnonzero(trail_fraction > COVERAGE_EDGE[0])
+            trail_alpha = smoothstep(*COVERAGE_EDGE, trail_fraction[trail]).astype(np.float32)
         if self.stain is not None:
             # the stain takes the colour of the fluid passing over it, and keeps its strongest mark
-            blend = alpha[:, None]
-            self.stain[active, :3] = self.stain[active, :3] * (1.0 - blend) + dye * blend
-            self.stain[active, 3] = np.maximum(self.stain[active, 3], alpha)
+            trail_dye = self._dye(self.texel_trail_fluid.numpy()[trail] if self.per_fluid else None, len(trail))
+            blend = trail_alpha[:, None]
+            self.stain[trail, :3] = self.stain[trail, :3] * (1.0 - blend) + trail_dye * blend
+            self.stain[trail, 3] = np.maximum(self.stain[trail, 3], trail_alpha)
             stain = self._frame_buffer("stain", 4)
-            stain[active, :3] = linear_to_srgb8(self.stain[active, :3])
-            stain[active, 3] = to_8bit(self.stain[active, 3])
+            stain[trail, :3] = linear_to_srgb8(self.stain[trail, :3])
+            stain[trail, 3] = to_8bit(self.stain[trail, 3])
             maps["stain"] = self._image(stain)
         if self.wetness is not None:
             self.wetness *= math.exp(-self.frame_dt / self.dry_time)
-            self.wetness[active] = np.maximum(self.wetness[active], alpha)
+            self.wetness[trail] = np.maximum(self.wetness[trail], trail_alpha)
             maps["wetness"] = self._image(to_8bit(self.wetness))
         if "mask" in self.maps:
             for f, name in enumerate(self.fluid_names):
@@ -233,6 +280,12 @@ class Baker:
             maps["composite"] = self._image(composite)
         self._last_active = active
         return maps
+
+    def _dye(self, shares: np.ndarray | None, count: int) -> np.ndarray:
+        """Linear RGB mixed by each fluid's share (rows of ``shares``), or the one fluid's colour."""
+        if shares is None:
+            return np.broadcast_to(self.fluid_colors[0], (count, 3))
+        return (shares / shares.sum(axis=1, keepdims=True)) @ self.fluid_colors
 
     def _frame_buffer(self, name: str, channels: int) -> np.ndarray:
         """The 8-bit per-texel buffer of a map, kept between frames so unchanged texels cost nothing."""

@@ -84,8 +84,21 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--maps", type=_maps, help=f"maps to write: {','.join(MAP_NAMES)} or all (default color,stain,wetness)")
     bake.add_argument("--seed", type=int, help="seed of the particle placement (default 0)")
     bake.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present, else cpu)")
+    bake.add_argument("--usd", action="store_true", help="also write a USD stage of the asset with its baked material")
+    bake.add_argument("--usdz", action="store_true", help="also pack the stage and its textures into one .usdz")
+    bake.add_argument("--usd-format", choices=("usda", "usdc"), default="usda", help="USD stage format")
+    bake.add_argument("--preview", action="store_true", help="also render previews of the baked model")
     bake.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     bake.add_argument("--debug", action="store_true", help="show tracebacks")
+
+    preview = commands.add_parser("preview", help="render previews of a finished bake",
+                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    preview.add_argument("out_dir", type=Path, help="a bake's output folder")
+    preview.add_argument("--mesh", type=Path, help="the baked mesh (default: the one named in report.json)")
+    preview.add_argument("--views", type=_positive_int, default=4, help="number of still views")
+    preview.add_argument("--size", type=_positive_int, default=512, help="image size in pixels")
+    preview.add_argument("--device", default=None, help="cpu or cuda")
+    preview.add_argument("--debug", action="store_true", help="show tracebacks")
     return parser
 
 
@@ -108,9 +121,8 @@ def scene_from_args(args: argparse.Namespace) -> Scene:
 def run_bake(args: argparse.Namespace) -> int:
     import warp as wp
 
-    from flowtex.bake import bake
-
     wp.config.quiet = not args.debug
+    from flowtex.bake import bake
 
     scene = scene_from_args(args)
     out = args.out if args.out is not None else Path(f"{args.mesh.stem}_flowtex")
@@ -139,16 +151,43 @@ def run_bake(args: argparse.Namespace) -> int:
         f"{report['timings_s']['wall']:.1f} s on {report['device']}; density compression max "
         f"{100 * errors['density_compression_max']:.1f}%, CFL max {errors['cfl_max']:.2f}, "
         f"particles lost {errors['particles_lost']}")
+    if args.usd or args.usdz:
+        from flowtex.usd_export import export_usd
+
+        stage = export_usd(result.mesh, out, frames=report["scene"]["frames"], fps=report["scene"]["fps"],
+                           maps=report["scene"]["maps"], meters_per_unit=report["scene"]["meters_per_unit"],
+                           fluid_names=[f["name"] for f in report["particles"]["fluids"]],
+                           file_format=args.usd_format, usdz=args.usdz)
+        say(f"wrote {stage}")
+    if args.preview:
+        from flowtex.preview import render_previews
+
+        written = render_previews(out, mesh=result.mesh, device=args.device)
+        say(f"wrote {len(written)} previews: {', '.join(p.name for p in written)}")
+    return 0
+
+
+def run_preview(args: argparse.Namespace) -> int:
+    import warp as wp
+
+    wp.config.quiet = not args.debug
+    from flowtex.mesh_io import load_mesh
+    from flowtex.preview import render_previews
+
+    mesh = load_mesh(args.mesh) if args.mesh else None
+    for path in render_previews(args.out_dir, mesh=mesh, views=args.views, size=args.size, device=args.device):
+        print(path)
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    args.debug = args.debug or getattr(args, "debug", False)
     try:
         if args.command == "bake":
             return run_bake(args)
+        if args.command == "preview":
+            return run_preview(args)
     except FlowtexError as error:
         if args.debug:
             traceback.print_exc()

@@ -7,7 +7,7 @@ interpreter lock), so writing images overlaps the simulation.
 from __future__ import annotations
 
 import os
-import tempfile
+import uuid
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
@@ -44,15 +44,19 @@ def linear_to_srgb8(c: np.ndarray) -> np.ndarray:
 
 def write_atomically(path: Path, write) -> None:
     """Calls ``write(temporary_path)``, then renames the result to ``path``; a failure leaves
-    ``path`` as it was."""
+    ``path`` as it was.
+
+    The temporary file is hidden, beside ``path``, with the same extension (writers such as
+    usd-core choose the format by it), and is created by ``write`` itself, so it gets the
+    usual permissions rather than mkstemp's private ones.
+    """
     path = Path(path)
-    fd, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    os.close(fd)
+    temporary = path.with_name(f".{path.stem}.{uuid.uuid4().hex[:12]}{path.suffix}")
     try:
-        write(temporary)
+        write(os.fspath(temporary))
         os.replace(temporary, path)
     except BaseException:
-        Path(temporary).unlink(missing_ok=True)
+        temporary.unlink(missing_ok=True)
         raise
 
 

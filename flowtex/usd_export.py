@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import math
 import os
-import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,6 +47,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from flowtex.errors import FlowtexError
+from flowtex.images import write_atomically
 from flowtex.mesh_io import MeshData
 
 if TYPE_CHECKING:
@@ -384,30 +384,25 @@ def _corner_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def _replace_atomically(path: Path, write: Callable[[str], bool]) -> None:
-    """Calls ``write(temporary)`` on a temporary name with ``path``'s extension, then renames it to ``path``.
-
-    usd-core picks the file format by extension, so the temporary name keeps it (unlike
-    ``flowtex.images.write_atomically``'s ``.part``). ``write`` returns whether it succeeded.
+    """Writes ``path`` through :func:`flowtex.images.write_atomically`; ``write(temporary)``
+    returns whether usd-core succeeded.
 
     Raises:
         FlowtexError: The file could not be written or renamed; ``path`` is left as it was.
     """
     from pxr import Sdf, Tf
 
-    # Not mkstemp: the file it makes is private (0600), and usd-core keeps an existing file's mode.
-    temporary = os.fspath(path.with_name(f".{path.stem}.{uuid.uuid4().hex[:12]}{path.suffix}"))
-    try:
+    def checked(temporary: str) -> None:
         if not write(temporary):
             raise FlowtexError(f"{path}: usd-core could not write it; see its message above")
-        os.replace(temporary, path)
+
+    try:
+        write_atomically(path, checked)
     except (Tf.ErrorException, OSError) as error:
         raise FlowtexError(
             f"{path}: cannot write it ({_reason(error)}); check that the folder is writable "
             "and that no folder has that name"
         ) from error
-    finally:
-        # after a successful rename there is nothing left to remove
-        Path(temporary).unlink(missing_ok=True)
     # A layer already open at this path (an earlier export's, in a viewer or a test) would
     # otherwise keep showing the old file, and packaging would read it instead of the new one.
     layer = Sdf.Layer.Find(os.fspath(path))

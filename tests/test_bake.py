@@ -160,7 +160,7 @@ def test_failed_bake_keeps_finished_frames_and_says_where_it_stopped(tmp_path, m
     assert report["status"] == "failed" and report["frames_written"] == 2
     assert "simulated failure" in report["error"]
     assert sorted(p.name for p in tmp_path.glob("color.*.png")) == ["color.0001.png", "color.0002.png"]
-    assert not list(tmp_path.glob("*.part"))
+    assert not list(tmp_path.glob(".*")), "no temporary files left"
 
 
 def test_generated_uvs_come_with_the_mesh_they_fit(tmp_path, shared_meshes):
@@ -180,3 +180,20 @@ def test_repeating_uvs_are_rebaked_into_an_atlas_with_the_texture_kept(tmp_path,
     composite = np.asarray(Image.open(tmp_path / "composite.0001.png"), dtype=float)
     # the asset's own texture shows through where there is no fluid, not a flat colour
     assert composite.std(axis=(0, 1)).max() > 10
+
+
+def test_stain_follows_the_whole_path_of_a_fast_particle(device):
+    mesh = plane(size=1.0, divisions=8, upright=False)
+    surface = Surface.from_mesh(mesh, device=device)
+    model, start = place_one_particle(surface, 37, (0.2, 0.5, 0.3), device)
+    _, end = place_one_particle(surface, 40, (0.3, 0.3, 0.4), device)
+    texel_map = build_texel_map(mesh.face_uvs, 128, device=device)
+    baker = Baker(surface, model, texel_map, Scene(maps=("stain", "wetness")), mesh)
+    baker.bake(start)
+    maps = baker.bake(end)
+    a, b = (np.asarray(bary) @ mesh.face_uvs[f] for f, bary in ((37, (0.2, 0.5, 0.3)), (40, (0.3, 0.3, 0.4))))
+    assert np.linalg.norm(b - a) > 3 * model.smoothing_length, "the jump is longer than the footprint"
+    for t in np.linspace(0.0, 1.0, 9):
+        u, v = a + t * (b - a)
+        texel = (min(int((1.0 - v) * 128), 127), min(int(u * 128), 127))
+        assert maps["stain"][texel][3] > 200 and maps["wetness"][texel] > 200

@@ -1,0 +1,45 @@
+"""Remakes the pictures in the README and docs from real bakes.
+
+    FLOWTEX_TEST_MESHES=../shared/meshes python docs/make_pictures.py
+
+Bakes spot (from the shared meshes) with two paints and renders the stain map on the model from
+three sides beside the stain texture itself, into docs/images/spot_bake.png.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from flowtex.bake import bake
+from flowtex.preview import render_view
+from flowtex.scene import Fluid, Scene
+
+HERE = Path(__file__).parent
+
+
+def spot_picture(meshes: Path, out: Path) -> None:
+    scene = Scene(fluids=[Fluid(name="red", color=(0.80, 0.08, 0.10)),
+                          Fluid(name="blue", color=(0.10, 0.35, 0.85), viscosity=0.002)],
+                  particle_count=4000, frames=36, maps=("color", "stain"))
+    with tempfile.TemporaryDirectory() as tmp:
+        result = bake(meshes / "spot_triangulated.obj", scene, out_dir=tmp, device="cpu")
+        stain = np.asarray(Image.open(Path(tmp) / f"stain.{scene.frames:04d}.png"))
+    views = [render_view(result.mesh, stain, width=512, height=512, yaw_deg=yaw, pitch_deg=pitch)
+             for yaw, pitch in ((35.0, 25.0), (150.0, 10.0), (-100.0, 15.0))]
+    texture = Image.fromarray(stain).convert("RGBA").resize((512, 512))
+    sheet = Image.new("RGB", (4 * 512, 512), (46, 46, 51))
+    for k, view in enumerate(views):
+        sheet.paste(Image.fromarray(view), (k * 512, 0))
+    sheet.paste(texture, (3 * 512, 0), texture)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    sheet.save(out)
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    spot_picture(Path(os.environ.get("FLOWTEX_TEST_MESHES", "../shared/meshes")), HERE / "images" / "spot_bake.png")
