@@ -115,6 +115,9 @@ def scene_from_args(args: argparse.Namespace) -> Scene:
     if args.viscosity is not None:
         for fluid in scene.fluids:
             fluid.viscosity = args.viscosity
+    if (args.usd or args.usdz) and "composite" not in scene.maps:
+        # a stage shows the asset with the fluid on it, which needs the dye laid over its texture
+        scene.maps = (*scene.maps, "composite")
     return scene
 
 
@@ -155,7 +158,9 @@ def run_bake(args: argparse.Namespace) -> int:
         from flowtex.usd_export import export_usd
 
         stage = export_usd(result.mesh, out, frames=report["scene"]["frames"], fps=report["scene"]["fps"],
-                           maps=report["scene"]["maps"], meters_per_unit=report["scene"]["meters_per_unit"],
+                           maps=report["scene"]["maps"],
+                           # the simulation's nominal 1 m scale is not the asset's: files are metres unless told
+                           meters_per_unit=scene.meters_per_unit or 1.0,
                            fluid_names=[f["name"] for f in report["particles"]["fluids"]],
                            file_format=args.usd_format, usdz=args.usdz)
         say(f"wrote {stage}")

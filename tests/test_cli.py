@@ -80,3 +80,19 @@ def test_summary_names_what_was_written(tmp_path, shared_meshes):
                      "-p", "60", "--device", "cpu")
     assert result.returncode == 0, result.stderr
     assert "wrote 6 images" in result.stderr and "particles lost 0" in result.stderr
+
+
+def test_usd_and_preview_flags_write_a_stage_and_previews(tmp_path, shared_meshes):
+    pytest.importorskip("pxr")
+    out = tmp_path / "o"
+    assert main(["bake", str(shared_meshes / "Duck.glb"), "-o", str(out), *FAST, "--usd", "--preview"]) == 0
+    assert (out / "flowtex.usda").is_file() and (out / "composite.0002.png").is_file()
+    assert (out / "preview_0.png").is_file() and (out / "preview.gif").is_file()
+
+
+def test_preview_command_renders_a_finished_bake(tmp_path, shared_meshes):
+    out = tmp_path / "o"
+    assert main(["bake", str(shared_meshes / "fuze.obj"), "-o", str(out), *FAST]) == 0
+    assert main(["preview", str(out), "--views", "2", "--size", "64", "--device", "cpu"]) == 0
+    assert {p.name for p in out.glob("preview_*.png")} == {"preview_0.png", "preview_1.png"}
+    assert main(["preview", str(tmp_path / "nothing-here")]) == 2
