@@ -1,7 +1,7 @@
 """Bake timings on this machine: the default bake of spot (cold and warm) and a UV sphere against
 Blender's Dynamic Paint figures from issue 2.
 
-    python benchmarks/bench_bake_cpu.py [--meshes ../shared/meshes] [--device cpu]
+    python benchmarks/bench_bake.py [--meshes ../shared/meshes] [--device cpu]
 
 Cold runs use an empty Warp kernel cache (every kernel compiled); warm runs reuse it. The UV
 sphere has Blender's layout at 64 segments x 32 rings (2048 faces, 3968 triangles) and bakes
