@@ -37,7 +37,7 @@ def cli_bake(mesh: Path, out: Path, cache: Path, device: str) -> dict:
             "particles": report["particles"]["count"]}
 
 
-def sphere_bake(resolution: int, device: str, out: Path) -> dict:
+def sphere_bake(resolution: int, device: str, out: Path, repeats: int = 3) -> dict:
     from flowtex.bake import bake
     from flowtex.primitives import uv_sphere
     from flowtex.scene import Scene
@@ -45,10 +45,15 @@ def sphere_bake(resolution: int, device: str, out: Path) -> dict:
     scene = Scene(frames=60, resolution=resolution, particle_count=SPHERE_PARTICLES[resolution], maps=("color", "wetness"))
     mesh = uv_sphere(segments=64, rings=32)
     bake(mesh, Scene(frames=2, resolution=resolution, particle_count=100), out_dir=out / "warmup", device=device)
-    start = time.perf_counter()
-    result = bake(mesh, scene, out_dir=out / f"sphere{resolution}", device=device)
-    wall = time.perf_counter() - start
-    return {"wall": wall, **result.report["timings_s"], "steps": result.report["steps"]["steps"]}
+    runs = []
+    for repeat in range(repeats):
+        start = time.perf_counter()
+        result = bake(mesh, scene, out_dir=out / f"sphere{resolution}_{repeat}", device=device)
+        runs.append({"wall": time.perf_counter() - start, **result.report["timings_s"],
+                     "steps": result.report["steps"]["steps"]})
+    # the median run by wall time, with every run kept in the log
+    median = sorted(runs, key=lambda r: r["wall"])[len(runs) // 2]
+    return {**median, "runs": runs}
 
 
 def main() -> None:
@@ -70,14 +75,14 @@ def main() -> None:
         args.log.write_text(json.dumps(rows, indent=2))
     print(f"\ndevice {args.device}; {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
           f"{time.strftime('%Y-%m-%d')}")
-    print("\n| run | wall [s] | load | seed | texel map | setup | simulate | bake | steps |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("\n| run | process [s] | bake() [s] | load | seed | texel map | setup | simulate | bake | steps |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name in ("spot cold", "spot warm"):
         r = rows[name]
-        print(f"| default bake of spot, {name.split()[1]} (whole process) | {r['process_wall']:.2f} | {r['load']:.2f} "
+        print(f"| default bake of spot, {name.split()[1]} | {r['process_wall']:.2f} | {r['wall']:.2f} | {r['load']:.2f} "
               f"| {r['seed']:.2f} | {r['texel_map']:.2f} | {r['setup']:.2f} | {r['simulate']:.2f} | {r['bake']:.2f} "
               f"| {r['steps']} |")
-    print("\n| UV sphere, 60 frames | particles | flowtex wall [s] | Blender Dynamic Paint [s] | speed-up |")
+    print("\n| UV sphere, 60 frames | particles | flowtex wall [s], median of 3 | Blender Dynamic Paint [s] | speed-up |")
     print("|---|---|---|---|---|")
     for resolution in (512, 1024):
         r = rows[f"sphere {resolution}"]

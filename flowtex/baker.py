@@ -16,6 +16,7 @@ Maps, per frame (the ``maps`` option picks which are written):
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
@@ -31,6 +32,8 @@ from flowtex.state import State
 from flowtex.surface import Surface
 from flowtex.texels import TexelMap
 
+# The texel cells are coarsened beyond this many (64 MiB of cell starts).
+MAX_TEXEL_CELLS = 1 << 24
 # Coverage is the SPH estimate of the fluid fraction (1 inside the fluid, 0 outside); alpha
 # rises smoothly between these fractions, so a lone particle leaves a faint mark and a film a
 # solid one with a soft edge about one smoothing length wide.
@@ -65,9 +68,19 @@ def distance_to_segment(x: wp.vec3, a: wp.vec3, b: wp.vec3):
     return wp.length(x - (a + s * ab))
 
 
+@wp.func
+def cell_of(x: wp.vec3, origin: wp.vec3, inv_cell: float, dims: wp.vec3i):
+    c = (x - origin) * inv_cell
+    return wp.vec3i(wp.clamp(int(wp.floor(c[0])), 0, dims[0] - 1), wp.clamp(int(wp.floor(c[1])), 0, dims[1] - 1),
+                    wp.clamp(int(wp.floor(c[2])), 0, dims[2] - 1))
+
+
 @wp.kernel
 def splat_particles_to_texels(
-    texel_grid: wp.uint64,
+    cell_start: wp.array(dtype=wp.int32),
+    cell_dims: wp.vec3i,
+    cell_origin: wp.vec3,
+    inv_cell: float,
     texel_x: wp.array(dtype=wp.vec3),
     texel_normal: wp.array(dtype=wp.vec3),
     particle_x: wp.array(dtype=wp.vec3),
@@ -94,9 +107,9 @@ def splat_particles_to_texels(
     each particle's path since the last frame, so stains and wetness have no gaps where a
     particle moved more than h in a frame.
 
-    The sum runs from the particles' side: texel points never move, so they sit in a hash
-    grid built once, and each particle adds itself to the texels within its reach. That is one
-    grid query per particle rather than one per texel.
+    The sum runs from the particles' side: texel points never move, so they are sorted into a
+    dense grid of cells once, and each particle visits the cells of the box around its path
+    (tighter than a sphere around it) and adds itself to the texels within reach.
     """
     p = wp.tid()
     x = particle_x[p]
@@ -107,25 +120,81 @@ def splat_particles_to_texels(
     start = x
     if with_trail:
         start = previous_x[p]
-    center = 0.5 * (x + start)
-    for t in wp.hash_grid_query(texel_grid, center, radius + 0.5 * wp.length(x - start)):
-        if wp.dot(n, texel_normal[t]) < FACING_COS:
-            continue
-        r = wp.length(texel_x[t] - x)
-        if r < radius:
-            w = volume * w_poly6(r, radius, poly6)
-            wp.atomic_add(texel_fraction, t, w)
-            if per_fluid:
-                wp.atomic_add(texel_fluid_fraction, t, fluid, w)
-            if with_velocity:
-                wp.atomic_add(texel_velocity, t, w * v)
-        if with_trail:
-            r_path = distance_to_segment(texel_x[t], start, x)
-            if r_path < radius:
-                w_path = volume * w_poly6(r_path, radius, poly6)
-                wp.atomic_add(texel_trail, t, w_path)
-                if per_fluid:
-                    wp.atomic_add(texel_trail_fluid, t, fluid, w_path)
+    lo = cell_of(wp.min(x, start) - wp.vec3(radius), cell_origin, inv_cell, cell_dims)
+    hi = cell_of(wp.max(x, start) + wp.vec3(radius), cell_origin, inv_cell, cell_dims)
+    for i in range(lo[0], hi[0] + 1):
+        for j in range(lo[1], hi[1] + 1):
+            # the cells k = lo..hi of one (i, j) column are consecutive, and so are their texels
+            row = (i * cell_dims[1] + j) * cell_dims[2]
+            for t in range(cell_start[row + lo[2]], cell_start[row + hi[2] + 1]):
+                texel = texel_x[t]
+                # the path passes at least as close as its end: out of the path's reach is out of both
+                r_path = distance_to_segment(texel, start, x)
+                if r_path >= radius or wp.dot(n, texel_normal[t]) < FACING_COS:
+                    continue
+                r = wp.length(texel - x)
+                if r < radius:
+                    w = volume * w_poly6(r, radius, poly6)
+                    wp.atomic_add(texel_fraction, t, w)
+                    if per_fluid:
+                        wp.atomic_add(texel_fluid_fraction, t, fluid, w)
+                    if with_velocity:
+                        wp.atomic_add(texel_velocity, t, w * v)
+                if with_trail:
+                    w_path = volume * w_poly6(r_path, radius, poly6)
+                    wp.atomic_add(texel_trail, t, w_path)
+                    if per_fluid:
+                        wp.atomic_add(texel_trail_fluid, t, fluid, w_path)
+
+
+@dataclass(frozen=True, eq=False)
+class TexelCells:
+    """Covered texels sorted into a dense grid of cells about half a smoothing length wide.
+
+    Attributes:
+        covered: Flat image index of each baker texel, in cell order, shape (K,), int64 (host).
+        texel_x, texel_normal: 3D point and face normal of each texel, in the same order,
+            shape (K,), wp.vec3.
+        cell_start: Index of each cell's first texel, and K at the end, shape (cells + 1,), int32.
+        dims, origin, inv_cell: The grid: cells per axis, its lower corner, 1 / cell width.
+    """
+
+    covered: np.ndarray
+    texel_x: wp.array
+    texel_normal: wp.array
+    cell_start: wp.array
+    dims: wp.vec3i
+    origin: wp.vec3
+    inv_cell: float
+
+    @staticmethod
+    def build(surface: Surface, texel_map: TexelMap, radius: float) -> TexelCells:
+        device = surface.device
+        count = len(texel_map.covered)
+        texel_x = wp.zeros(count, dtype=wp.vec3, device=device)
+        texel_normal = wp.zeros(count, dtype=wp.vec3, device=device)
+        wp.launch(eval_texel_points, dim=count,
+                  inputs=[surface.points, surface.faces, surface.face_normal, texel_map.covered,
+                          texel_map.texel_face, texel_map.texel_bary],
+                  outputs=[texel_x, texel_normal], device=device)
+        x = texel_x.numpy().astype(np.float64)
+        lower, upper = surface.bounds
+        extent = np.maximum(upper - lower, 1e-12 * surface.stats.diagonal)
+        cell = max(0.5 * radius, float(np.prod(extent) / MAX_TEXEL_CELLS) ** (1.0 / 3.0))
+        dims = np.maximum(1, np.ceil(extent / cell).astype(np.int64) + 1)
+        index = np.clip(np.floor((x - lower) / cell).astype(np.int64), 0, dims - 1)
+        linear = (index[:, 0] * dims[1] + index[:, 1]) * dims[2] + index[:, 2]
+        order = np.argsort(linear, kind="stable")
+        cell_start = np.searchsorted(linear[order], np.arange(int(np.prod(dims)) + 1)).astype(np.int32)
+        return TexelCells(
+            covered=texel_map.covered.numpy()[order].astype(np.int64),
+            texel_x=wp.array(x[order], dtype=wp.vec3, device=device),
+            texel_normal=wp.array(texel_normal.numpy()[order], dtype=wp.vec3, device=device),
+            cell_start=wp.array(cell_start, dtype=wp.int32, device=device),
+            dims=wp.vec3i(*dims.tolist()),
+            origin=wp.vec3(*lower),
+            inv_cell=1.0 / cell,
+        )
 
 
 def smoothstep(edge0: float, edge1: float, x: np.ndarray) -> np.ndarray:
@@ -155,30 +224,23 @@ class Baker:
         self.fluid_names = [f.name for f in scene.fluids]
         self.fluid_colors = particles.fluid_color_linear.astype(np.float32)
         device = surface.device
-        covered = texel_map.covered
-        self.texel_count = len(covered)
-        self.texel_x = wp.zeros(self.texel_count, dtype=wp.vec3, device=device)
-        self.texel_normal = wp.zeros(self.texel_count, dtype=wp.vec3, device=device)
-        wp.launch(eval_texel_points, dim=self.texel_count,
-                  inputs=[surface.points, surface.faces, surface.face_normal, covered, texel_map.texel_face,
-                          texel_map.texel_bary],
-                  outputs=[self.texel_x, self.texel_normal], device=device)
-        self.covered = covered.numpy()
-        # each image texel shows the covered texel it pads from, or the zero row K beyond the padding
+        self.texel_count = len(texel_map.covered)
+        self.radius = particles.smoothing_length
+        self.cells = TexelCells.build(surface, texel_map, self.radius)
+        self.texel_x, self.texel_normal = self.cells.texel_x, self.cells.texel_normal
+        # the baker's texels are in cell order; each image texel shows the covered texel it pads
+        # from, or the zero row K beyond the padding
+        self.covered = self.cells.covered
         position = np.full(texel_map.width * texel_map.height, self.texel_count, dtype=np.int64)
         position[self.covered] = np.arange(self.texel_count)
         source = texel_map.pad_source
         self._image_source = np.where(source >= 0, position[np.maximum(source, 0)], self.texel_count)
 
-        self.radius = particles.smoothing_length
         self._poly6 = poly6_constant(self.radius)
         self.per_fluid = particles.fluid_count > 1
         self.with_velocity = "flow" in self.maps
         self.fluid_volume = wp.array(particles.host_fluid["mass"] / particles.host_fluid["rest_density"],
                                      dtype=wp.float32, device=device)
-        # texel points are static: one grid over them serves every frame
-        self.texel_grid = wp.HashGrid(128, 128, 128, device=device)
-        self.texel_grid.build(self.texel_x, 0.5 * self.radius)
         self.texel_fraction = wp.zeros(self.texel_count, dtype=wp.float32, device=device)
         self.texel_fluid_fraction = wp.zeros((self.texel_count, particles.fluid_count) if self.per_fluid else (1, 1),
                                              dtype=wp.float32, device=device)
@@ -213,7 +275,8 @@ class Baker:
         wp.launch(
             splat_particles_to_texels,
             dim=self.particles.particle_count,
-            inputs=[self.texel_grid.id, self.texel_x, self.texel_normal, state.particle_x, self.previous_x,
+            inputs=[self.cells.cell_start, self.cells.dims, self.cells.origin, self.cells.inv_cell, self.texel_x,
+                    self.texel_normal, state.particle_x, self.previous_x,
                     state.particle_v, state.particle_face, self.particles.particle_fluid, self.surface.face_normal,
                     self.fluid_volume, self.radius, self._poly6, int(self.per_fluid), int(self.with_velocity),
                     int(self.with_trail)],

@@ -308,13 +308,14 @@ class PoissonDisk:
         blocked = np.zeros(len(points), dtype=bool)
         if len(previous):
             blocked = cKDTree(previous).query(points, distance_upper_bound=self.min_distance)[0] < np.inf
-        near = cKDTree(points).query_ball_point(points, self.min_distance)
+        tree = cKDTree(points)
         keep = []
         for index in range(len(points)):
             if blocked[index]:
                 continue
             keep.append(index)
-            blocked[near[index]] = True
+            # only accepted points block others, so only they need a neighbour query
+            blocked[tree.query_ball_point(points[index], self.min_distance)] = True
             if len(keep) == limit:
                 break
         keep = np.asarray(keep, dtype=np.int64)

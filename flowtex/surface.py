@@ -131,6 +131,14 @@ class Surface:
             host_face_uvs=np.asarray(mesh.face_uvs, dtype=np.float64),
         )
 
+    def hash_grid(self, cell: float) -> wp.HashGrid:
+        """A hash grid with one bucket per cell of width ``cell`` over the bounding box (at most
+        128 a side): fewer buckets would fold distant cells onto the same one, and every query
+        would then wade through points that are nowhere near."""
+        lower, upper = self.bounds
+        dims = [int(min(128, max(1, np.ceil((u - l) / cell) + 2))) for l, u in zip(lower, upper)]
+        return wp.HashGrid(*dims, device=self.device)
+
     @functools.cached_property
     def walkable_faces(self) -> np.ndarray:
         """Indices of the faces that can carry fluid (non-degenerate), shape (W,), int64."""

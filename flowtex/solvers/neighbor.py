@@ -213,9 +213,6 @@ class SolverNeighbor:
         self.artificial_viscosity = artificial_viscosity
         device = surface.device
         count = particles.particle_count
-        # about one particle per cell keeps both the grid's clearing and its queries cheap
-        dim = int(min(128, max(8, round(count ** (1.0 / 3.0)))))
-        self.grid = wp.HashGrid(dim, dim, dim, device=device)
         self.neighbor_count = wp.zeros(count, dtype=wp.int32, device=device)
         self.neighbor_index = wp.zeros((count, max_neighbors), dtype=wp.int32, device=device)
         self.neighbor_overflow = wp.zeros(1, dtype=wp.int32, device=device)
@@ -227,6 +224,7 @@ class SolverNeighbor:
         self.neighbor_reach = particles.smoothing_length * (1.0 + (NEIGHBOR_SKIN if self.reuse_lists else 0.0))
         self.listed_x = wp.zeros(count, dtype=wp.vec3, device=device)
         self.max_drift = wp.zeros(1, dtype=float, device=device)
+        self.grid = surface.hash_grid(self.neighbor_reach)
         self.lists_valid = False
         self.list_builds = 0
         h = particles.smoothing_length
