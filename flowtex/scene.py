@@ -196,11 +196,15 @@ def _check(condition: bool, key: str, problem: str) -> None:
         raise FlowtexError(f"scene: {key} {problem}")
 
 
+def _check_sphere(center, radius, key: str) -> None:
+    _check(center is not None and len(center) == 3 and radius is not None and radius > 0,
+           key, "of kind sphere needs center = [x, y, z] and radius > 0")
+
+
 def _validate_source(source: Source, key: str) -> None:
     _check(source.kind in SOURCE_KINDS, f"{key}.kind", f"must be one of {', '.join(SOURCE_KINDS)}")
     if source.kind == "sphere":
-        _check(source.center is not None and source.radius is not None and source.radius > 0,
-               key, "of kind sphere needs center = [x, y, z] and radius > 0")
+        _check_sphere(source.center, source.radius, key)
     elif source.kind == "uv_rect":
         _check(source.rect is not None and source.rect[0] < source.rect[2] and source.rect[1] < source.rect[3],
                f"{key}.rect", "must be [u0, v0, u1, v1] with u0 < u1 and v0 < v1")
@@ -211,8 +215,7 @@ def _validate_source(source: Source, key: str) -> None:
 def _validate_obstacle(obstacle: Obstacle, key: str) -> None:
     _check(obstacle.kind in OBSTACLE_KINDS, f"{key}.kind", f"must be one of {', '.join(OBSTACLE_KINDS)}")
     if obstacle.kind == "sphere":
-        _check(obstacle.center is not None and obstacle.radius is not None and obstacle.radius > 0,
-               key, "of kind sphere needs center = [x, y, z] and radius > 0")
+        _check_sphere(obstacle.center, obstacle.radius, key)
     elif obstacle.kind == "box":
         _check(obstacle.lower is not None and obstacle.upper is not None
                and all(a < b for a, b in zip(obstacle.lower, obstacle.upper)),

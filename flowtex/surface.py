@@ -96,7 +96,6 @@ class Surface:
         normal[~degenerate] = cross[~degenerate] / double_area[~degenerate, None]
 
         adjacent, edge_counts = _face_adjacency(faces, degenerate)
-        seams = _seam_edge_count(faces, adjacent, np.asarray(mesh.face_uvs))
         bary_grad = _barycentric_gradients(corners, normal, double_area, degenerate)
         jacobian = _uv_jacobians(corners, np.asarray(mesh.face_uvs, dtype=np.float64))
         metric = np.einsum("fki,fkj->fij", jacobian, jacobian)
@@ -107,7 +106,7 @@ class Surface:
             degenerate_face_count=int(degenerate.sum()),
             border_edge_count=int(edge_counts["border"]),
             nonmanifold_edge_count=int(edge_counts["nonmanifold"]),
-            seam_edge_count=seams,
+            seam_edge_count=len(seam_edges(faces, adjacent, np.asarray(mesh.face_uvs))),
             component_count=_component_count(adjacent, degenerate),
             area=float(0.5 * double_area.sum()),
             diagonal=diagonal,
@@ -170,9 +169,14 @@ def _face_adjacency(faces: np.ndarray, degenerate: np.ndarray) -> tuple[np.ndarr
     return adjacent, {"border": int((count == 1).sum()), "nonmanifold": int((count > 2).sum())}
 
 
-def _seam_edge_count(faces: np.ndarray, adjacent: np.ndarray, face_uvs: np.ndarray) -> int:
-    """Number of interior edges whose two faces give a shared vertex different UVs."""
-    seams = 0
+def seam_edges(faces: np.ndarray, adjacent: np.ndarray, face_uvs: np.ndarray) -> np.ndarray:
+    """Interior edges across which the two faces give a shared vertex different UVs.
+
+    Returns:
+        Rows (face, corner, neighbour), shape (S, 3), int64: the edge opposite ``corner`` of
+        ``face``, shared with ``neighbour``; each edge once.
+    """
+    rows = [np.zeros((0, 3), dtype=np.int64)]
     for k in range(3):
         face = np.flatnonzero(adjacent[:, k] > np.arange(len(faces)))
         other = adjacent[face, k]
@@ -181,8 +185,8 @@ def _seam_edge_count(faces: np.ndarray, adjacent: np.ndarray, face_uvs: np.ndarr
             other_corner = np.argmax(faces[other] == faces[face, end][:, None], axis=1)
             gap = face_uvs[face, end] - face_uvs[other, other_corner]
             differs |= np.any(np.abs(gap) > 1.0e-6, axis=1)
-        seams += int(differs.sum())
-    return seams
+        rows.append(np.stack([face[differs], np.full(differs.sum(), k), other[differs]], axis=1))
+    return np.concatenate(rows)
 
 
 def _barycentric_gradients(corners, normal, double_area, degenerate) -> np.ndarray:

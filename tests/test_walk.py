@@ -14,7 +14,7 @@ from scipy.sparse.csgraph import connected_components
 from flowtex.mesh_io import load_mesh
 from flowtex.primitives import plane, uv_sphere
 from flowtex.solvers.walk import SurfaceWalker, point_on_face, walk_on_surface
-from flowtex.surface import Surface
+from flowtex.surface import Surface, seam_edges
 
 
 @wp.kernel
@@ -253,21 +253,9 @@ def test_walked_particle_stays_a_valid_point_of_its_face_with_a_tangent_velocity
 # --- UV seams --------------------------------------------------------------------------------
 
 
-def seam_edges(surface: Surface) -> np.ndarray:
-    """Rows (face, corner, neighbour) of interior edges across which the UVs of a shared vertex
-    differ; each edge once."""
-    faces, uvs = surface.host_faces, surface.host_face_uvs
-    adjacent = surface.face_adjacent.numpy()
-    rows = []
-    for k in range(3):
-        face = np.flatnonzero(adjacent[:, k] > np.arange(len(faces)))
-        other = adjacent[face, k]
-        differs = np.zeros(len(face), dtype=bool)
-        for end in ((k + 1) % 3, (k + 2) % 3):
-            other_corner = np.argmax(faces[other] == faces[face, end][:, None], axis=1)
-            differs |= np.any(np.abs(uvs[face, end] - uvs[other, other_corner]) > 1e-6, axis=1)
-        rows.append(np.stack([face[differs], np.full(differs.sum(), k), other[differs]], axis=1))
-    return np.concatenate(rows)
+def surface_seam_edges(surface: Surface) -> np.ndarray:
+    """Rows (face, corner, neighbour) of the surface's UV seam edges."""
+    return seam_edges(surface.host_faces, surface.face_adjacent.numpy(), surface.host_face_uvs)
 
 
 def uv_islands(surface: Surface) -> np.ndarray:
@@ -275,7 +263,7 @@ def uv_islands(surface: Surface) -> np.ndarray:
     face_count = surface.stats.face_count
     adjacent = surface.face_adjacent.numpy()
     seam = np.zeros((face_count, 3), dtype=bool)
-    for face, corner, other in seam_edges(surface):
+    for face, corner, other in surface_seam_edges(surface):
         seam[face, corner] = True
         seam[other, np.flatnonzero(adjacent[other] == face)[0]] = True
     rows, corners = np.nonzero((adjacent >= 0) & ~seam)
@@ -302,7 +290,7 @@ def launches_across(surface: Surface, edges: np.ndarray, slant_degrees: float = 
 
 def test_walker_launched_across_a_uv_seam_continues_smoothly_onto_the_other_island(device, shared_meshes):
     surface = shared_surface(shared_meshes, "spot_triangulated.obj", device)
-    edges = seam_edges(surface)
+    edges = surface_seam_edges(surface)
     assert len(edges) == surface.stats.seam_edge_count > 0
     island = uv_islands(surface)
     edge_length = mean_edge_length(surface)
@@ -342,7 +330,7 @@ def test_uv_seams_do_not_change_the_walk(device, shared_meshes):
     seamless = Surface.from_mesh(dataclasses.replace(mesh, face_uvs=np.zeros_like(mesh.face_uvs)), device=device)
     assert surface.stats.seam_edge_count > 0 and seamless.stats.seam_edge_count == 0
 
-    face, bary, velocity = launches_across(surface, seam_edges(surface))
+    face, bary, velocity = launches_across(surface, surface_seam_edges(surface))
     dt = 0.05 * mean_edge_length(surface)
     on_seams, without = walk_paths(surface, face, bary, velocity, dt, 60), walk_paths(seamless, face, bary, velocity, dt, 60)
 
