@@ -25,6 +25,9 @@ from flowtex.state import State
 from flowtex.surface import Surface
 from flowtex.texels import build_texel_map
 
+# solver diagnostics that are error indicators rather than step statistics
+SOLVER_ERROR_KEYS = ("neighbor_overflow", "field_vs_pairwise_error")
+
 ProgressCallback = Callable[[int, int], None]
 """Called as ``progress(frames_done, frames_total)`` after each frame."""
 
@@ -264,18 +267,17 @@ def _measurements(simulation: Simulation) -> dict:
     stats = simulation.stats
     steps = stats.as_dict()
     steps["dt_mean"] = simulation.time / stats.steps if stats.steps else None
-    steps["neighbor_list_builds"] = simulation.solver.list_builds
     steps["simulated_time_s"] = simulation.time
-    return {
-        "steps": steps,
-        "errors": {
-            "density_compression_mean": stats.density_error_mean,
-            "density_compression_max": stats.density_error_max,
-            "particles_lost": stats.lost_particles,
-            "cfl_max": stats.cfl_max,
-            "neighbor_overflow": int(simulation.solver.neighbor_overflow.numpy()[0]),
-        },
+    errors = {
+        "density_compression_mean": stats.density_error_mean,
+        "density_compression_max": stats.density_error_max,
+        "particles_lost": stats.lost_particles,
+        "cfl_max": stats.cfl_max,
     }
+    # each solver adds what it can say about itself (list builds, dropped neighbours, ...)
+    for key, value in simulation.solver.diagnostics().items():
+        (errors if key in SOLVER_ERROR_KEYS else steps)[key] = value
+    return {"steps": steps, "errors": errors}
 
 
 def _write_report(out_dir: Path, report: dict) -> None:

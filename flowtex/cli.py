@@ -83,6 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--meters-per-unit", type=float, help="mesh scale; by default the mesh is 1 m across")
     bake.add_argument("--maps", type=_maps, help=f"maps to write: {','.join(MAP_NAMES)} or all (default color,stain,wetness)")
     bake.add_argument("--seed", type=int, help="seed of the particle placement (default 0)")
+    bake.add_argument("--solver", choices=("neighbor", "field"),
+                      help="neighbor: exact pairwise SPH; field: the paper's field maps (default neighbor)")
+    bake.add_argument("--field-resolution", type=_positive_int, help="field map size for --solver field (default 256)")
     bake.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present, else cpu)")
     bake.add_argument("--usd", action="store_true", help="also write a USD stage of the asset with its baked material")
     bake.add_argument("--usdz", action="store_true", help="also pack the stage and its textures into one .usdz")
@@ -106,7 +109,8 @@ def scene_from_args(args: argparse.Namespace) -> Scene:
     scene = load_scene(args.scene) if args.scene else Scene()
     overrides = {"resolution": args.resolution, "frames": args.frames, "fps": args.fps,
                  "particle_count": args.particles, "gravity": args.gravity, "maps": args.maps,
-                 "seed": args.seed, "meters_per_unit": args.meters_per_unit}
+                 "seed": args.seed, "meters_per_unit": args.meters_per_unit, "solver": args.solver,
+                 "field_resolution": args.field_resolution}
     for key, value in overrides.items():
         if value is not None:
             setattr(scene, key, value)

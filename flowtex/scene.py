@@ -138,7 +138,9 @@ class Scene:
         resolution: Texture width and height [texels].
         maps: Which maps to write, from MAP_NAMES.
         seed: Seed of the particle placement; the same seed gives the same images.
-        solver: "neighbor" (exact pairwise sums).
+        solver: "neighbor" (exact pairwise sums over hash-grid neighbours) or "field" (the
+            paper's field maps in parameter space).
+        field_resolution: Side of the field solver's maps [texels].
         dry_time: Time [s] over which wetness fades once the fluid has gone.
         max_substeps: Substeps per frame beyond which the bake stops and names the cause.
     """
@@ -155,7 +157,8 @@ class Scene:
     resolution: int = 1024
     maps: tuple[str, ...] = DEFAULT_MAPS
     seed: int = 0
-    solver: Literal["neighbor"] = "neighbor"
+    solver: Literal["neighbor", "field"] = "neighbor"
+    field_resolution: int = 256
     dry_time: float = 2.0
     max_substeps: int = 2000
 
@@ -172,6 +175,8 @@ class Scene:
         _check(self.fps > 0, "fps", "must be positive")
         _check(8 <= self.resolution <= 16384, "resolution", "must be between 8 and 16384")
         _check(self.max_substeps >= 1, "max_substeps", "must be at least 1")
+        _check(self.solver in ("neighbor", "field"), "solver", "must be neighbor or field")
+        _check(16 <= self.field_resolution <= 8192, "field_resolution", "must be between 16 and 8192")
         _check(self.dry_time > 0, "dry_time", "must be positive")
         _check(self.meters_per_unit is None or self.meters_per_unit > 0, "meters_per_unit", "must be positive")
         _check(all(math.isfinite(g) for g in self.gravity), "gravity", "must be three finite numbers")

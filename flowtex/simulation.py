@@ -76,7 +76,7 @@ class Simulation:
         self.surface = surface
         self.particles = particles
         self.scene = scene
-        self.solver = SolverNeighbor(surface, particles)
+        self.solver = _make_solver(surface, particles, scene)
         self.obstacles = Obstacles.build(surface, scene.obstacles) if scene.obstacles else None
         self.state = state
         self.next_state = state.clone()
@@ -156,6 +156,14 @@ class Simulation:
         on_surface = (face >= 0) & (face < self.surface.stats.face_count) & np.all(bary >= -1e-5, axis=1) \
             & (np.abs(bary.sum(axis=1) - 1.0) < 1e-4)
         s.lost_particles = max(s.lost_particles, int((~on_surface).sum()))
+
+
+def _make_solver(surface: Surface, particles: ParticleModel, scene: Scene):
+    if scene.solver == "field":
+        from flowtex.solvers.field import SolverField
+
+        return SolverField(surface, particles, resolution=scene.field_resolution)
+    return SolverNeighbor(surface, particles)
 
 
 def _too_many_substeps(frame: int, substeps: int, cap: int, limit: str) -> str:

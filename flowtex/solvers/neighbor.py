@@ -246,6 +246,10 @@ class SolverNeighbor:
             self.eval_viscosity_force(state_in)
         integrate_particles(self.surface, self.particles, state_in, state_out, self.particle_accel, control, dt)
 
+    def diagnostics(self) -> dict:
+        """What the report says about this solver: list builds and neighbours dropped."""
+        return {"neighbor_list_builds": self.list_builds, "neighbor_overflow": int(self.neighbor_overflow.numpy()[0])}
+
     def lists_are_stale(self, state: State) -> bool:
         """Whether some pair may have come within h since the lists were built."""
         if not (self.reuse_lists and self.lists_valid):
