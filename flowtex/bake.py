@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 import warp as wp
 
+from flowtex import checkpoint
 from flowtex.baker import Baker
 from flowtex.errors import FlowtexError
 from flowtex.images import ImageWriter, write_atomically
@@ -106,6 +107,11 @@ class FramePipeline:
             future, self.in_flight = self.in_flight, None
             future.result()
 
+    def flush(self) -> None:
+        """Waits until every frame submitted so far is baked and its images are on disk."""
+        self._wait()
+        self.writer.flush()
+
     def close(self) -> None:
         """Finishes the frame in flight and every image; raises the first failure."""
         try:
@@ -126,6 +132,8 @@ def bake(
     device: str | None = None,
     progress: ProgressCallback | None = None,
     notes: Callable[[str], None] | None = None,
+    resume: bool = False,
+    checkpoint_seconds: float = 10.0,
 ) -> BakeResult:
     """Simulates the scene's fluids on ``mesh`` and writes its maps for every frame.
 
@@ -141,6 +149,9 @@ def bake(
         device: Warp device ("cpu", "cuda", "cuda:0"); CUDA when present, else the CPU.
         progress: Called after each frame.
         notes: Called with each note about the input (an automatic unwrap, say).
+        resume: Continue from the checkpoint an interrupted bake left in ``out_dir`` (with the
+            same mesh, scene and device); the images come out as an uninterrupted bake's.
+        checkpoint_seconds: Wall time between checkpoints, taken at frame boundaries.
 
     Raises:
         FlowtexError: Bad input, or a simulation that cannot continue; the message says why.
@@ -183,16 +194,32 @@ def bake(
             writer = ImageWriter(out_dir)
             # on the CPU, frame n bakes on a second core while frame n + 1 simulates
             pipeline = FramePipeline(baker, writer, phases, threaded=device.is_cpu)
-            for frame in range(1, scene.frames + 1):
-                if frame > 1:
+            key = checkpoint.fingerprint(mesh, scene, device.alias)
+            first_frame = 1
+            if resume and (saved := checkpoint.load(out_dir, key)) is not None:
+                first_frame, simulation_arrays, baker_arrays = saved
+                simulation.restore(simulation_arrays)
+                baker.restore(baker_arrays)
+                pipeline.frames_done = first_frame - 1
+                report["resumed_at_frame"] = first_frame
+            last_checkpoint = time.perf_counter()
+            for frame in range(first_frame, scene.frames + 1):
+                if frame > first_frame:
                     with phases("simulate"):
                         simulation.advance_frame(frame)
+                if frame > 1 and time.perf_counter() - last_checkpoint >= checkpoint_seconds:
+                    with phases("checkpoint"):
+                        # the frames before this one are baked and on disk; the simulation is at this one
+                        pipeline.flush()
+                        checkpoint.save(out_dir, frame, key, simulation.checkpoint(), baker.checkpoint())
+                    last_checkpoint = time.perf_counter()
                 pipeline.submit(frame, simulation.state)
                 frames_done = pipeline.frames_done
                 if progress:
                     progress(frames_done, scene.frames)
             pipeline.close()
             frames_done = pipeline.frames_done
+            checkpoint.remove(out_dir)
             if progress:
                 progress(frames_done, scene.frames)
         report["status"] = "finished"

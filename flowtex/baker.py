@@ -263,6 +263,29 @@ class Baker:
         self.speed_reference = particles.terminal_speed
         self.passes = ["gather"] + [m for m in self.maps if m != "color"]
 
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        """What the next frames' maps depend on (stain, wetness, the 8-bit buffers, the
+        particles' last positions), as host arrays."""
+        arrays = {f"buffer.{name}": buffer for name, buffer in self._buffers.items()}
+        arrays.update(last_active=self._last_active, previous_x=self.previous_x.numpy(),
+                      first_bake=np.array(self._first_bake))
+        if self.stain is not None:
+            arrays["stain"] = self.stain
+        if self.wetness is not None:
+            arrays["wetness"] = self.wetness
+        return arrays
+
+    def restore(self, arrays: dict[str, np.ndarray]) -> None:
+        self._buffers = {name[len("buffer."):]: value.copy() for name, value in arrays.items()
+                         if name.startswith("buffer.")}
+        self._last_active = arrays["last_active"]
+        self.previous_x.assign(arrays["previous_x"])
+        self._first_bake = bool(arrays["first_bake"])
+        if self.stain is not None:
+            self.stain = arrays["stain"].copy()
+        if self.wetness is not None:
+            self.wetness = arrays["wetness"].copy()
+
     def gather(self, state: State) -> None:
         """Sums the particles of ``state`` at every covered texel (on the device)."""
         device = self.surface.device

@@ -91,6 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--usdz", action="store_true", help="also pack the stage and its textures into one .usdz")
     bake.add_argument("--usd-format", choices=("usda", "usdc"), default="usda", help="USD stage format")
     bake.add_argument("--preview", action="store_true", help="also render previews of the baked model")
+    bake.add_argument("--resume", action="store_true",
+                      help="continue an interrupted bake in the output folder from its last checkpoint")
     bake.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     bake.add_argument("--debug", action="store_true", help="show tracebacks")
 
@@ -146,7 +148,7 @@ def run_bake(args: argparse.Namespace) -> int:
 
     try:
         result = bake(args.mesh, scene, out_dir=out, device=args.device, progress=progress,
-                      notes=lambda note: say(f"note: {note}"))
+                      notes=lambda note: say(f"note: {note}"), resume=args.resume)
     finally:
         if bar is not None:
             bar.close()

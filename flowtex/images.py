@@ -89,6 +89,10 @@ class ImageWriter:
                 still.append((path, future))
         self.pending = still
 
+    def flush(self) -> None:
+        """Waits for every image submitted so far; raises the first error."""
+        self._collect(block=True)
+
     def close(self) -> None:
         """Waits for every image; raises the first error after the rest have finished."""
         try:

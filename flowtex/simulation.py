@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 from dataclasses import dataclass, field
 
@@ -90,6 +92,23 @@ class Simulation:
             self.passes.insert(self.passes.index("integrate") + 1, "obstacles")
         if scene.rotation is not None:
             self.passes.append("rotation")
+
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        """Everything the next frames depend on, as host arrays: restoring it continues the run
+        bit for bit."""
+        arrays = {f"state.{i}": a.numpy() for i, a in enumerate(self.state.arrays())}
+        arrays.update({f"solver.{name}": a.numpy() for name, a in self.solver.checkpoint_arrays().items()})
+        arrays["time"] = np.array(self.time)
+        arrays["stats"] = np.array(json.dumps(dataclasses.asdict(self.stats)))
+        return arrays
+
+    def restore(self, arrays: dict[str, np.ndarray]) -> None:
+        for i, a in enumerate(self.state.arrays()):
+            a.assign(arrays[f"state.{i}"])
+        self.solver.restore_arrays({name[len("solver."):]: value for name, value in arrays.items()
+                                    if name.startswith("solver.")})
+        self.time = float(arrays["time"])
+        self.stats = StepStatistics(**json.loads(str(arrays["stats"])))
 
     def stable_dt(self) -> tuple[float, str]:
         """The largest stable step for the current state, and which limit sets it."""

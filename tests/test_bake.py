@@ -197,3 +197,47 @@ def test_stain_follows_the_whole_path_of_a_fast_particle(device):
         u, v = a + t * (b - a)
         texel = (min(int((1.0 - v) * 128), 127), min(int(u * 128), 127))
         assert maps["stain"][texel][3] > 200 and maps["wetness"][texel] > 200
+
+
+def test_resume_after_a_failure_gives_the_same_images_as_one_run(tmp_path, monkeypatch):
+    scene = small_scene(frames=7, maps=("color", "stain", "wetness"))
+    bake(uv_sphere(), scene, out_dir=tmp_path / "whole", device="cpu")
+
+    original = Simulation.advance_frame
+
+    def fail_at_frame_six(self, frame):
+        if frame == 6:
+            raise KeyboardInterrupt
+        original(self, frame)
+
+    monkeypatch.setattr(Simulation, "advance_frame", fail_at_frame_six)
+    with pytest.raises(KeyboardInterrupt):
+        bake(uv_sphere(), scene, out_dir=tmp_path / "cut", device="cpu", checkpoint_seconds=0.0)
+    report = json.loads((tmp_path / "cut" / "report.json").read_text())
+    assert report["status"] == "interrupted" and report["frames_written"] == 5
+    assert (tmp_path / "cut" / "checkpoint.npz").is_file()
+
+    monkeypatch.setattr(Simulation, "advance_frame", original)
+    result = bake(uv_sphere(), scene, out_dir=tmp_path / "cut", device="cpu", resume=True)
+    assert result.report["resumed_at_frame"] == 5 and result.report["frames_written"] == 7
+    assert not (tmp_path / "cut" / "checkpoint.npz").exists()
+    for name in sorted(p.name for p in (tmp_path / "whole").glob("*.png")):
+        whole = np.asarray(Image.open(tmp_path / "whole" / name))
+        cut = np.asarray(Image.open(tmp_path / "cut" / name))
+        assert np.array_equal(whole, cut), name
+
+
+def test_resume_refuses_a_checkpoint_of_other_settings(tmp_path, monkeypatch):
+    original = Simulation.advance_frame
+
+    def fail_at_frame_four(self, frame):
+        if frame == 4:
+            raise FlowtexError("stop")
+        original(self, frame)
+
+    monkeypatch.setattr(Simulation, "advance_frame", fail_at_frame_four)
+    with pytest.raises(FlowtexError):
+        bake(uv_sphere(), small_scene(frames=5), out_dir=tmp_path, device="cpu", checkpoint_seconds=0.0)
+    monkeypatch.setattr(Simulation, "advance_frame", original)
+    with pytest.raises(FlowtexError, match="another mesh, other settings"):
+        bake(uv_sphere(), small_scene(frames=5, seed=9), out_dir=tmp_path, device="cpu", resume=True)

@@ -250,6 +250,20 @@ class SolverNeighbor:
         """What the report says about this solver: list builds and neighbours dropped."""
         return {"neighbor_list_builds": self.list_builds, "neighbor_overflow": int(self.neighbor_overflow.numpy()[0])}
 
+    def checkpoint_arrays(self) -> dict[str, wp.array]:
+        """The solver's own arrays that carry over from step to step (the lists in use, and the
+        last accelerations, which set the next frame's time step)."""
+        return {"accel": self.particle_accel, "neighbor_count": self.neighbor_count,
+                "neighbor_index": self.neighbor_index, "listed_x": self.listed_x,
+                "neighbor_overflow": self.neighbor_overflow,
+                "lists": wp.array([int(self.lists_valid), self.list_builds], dtype=wp.int32, device="cpu")}
+
+    def restore_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        for name, array in self.checkpoint_arrays().items():
+            if name != "lists":
+                array.assign(arrays[name])
+        self.lists_valid, self.list_builds = bool(arrays["lists"][0]), int(arrays["lists"][1])
+
     def lists_are_stale(self, state: State) -> bool:
         """Whether some pair may have come within h since the lists were built."""
         if not (self.reuse_lists and self.lists_valid):
