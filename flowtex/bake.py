@@ -274,6 +274,9 @@ def _describe(mesh, surface, particles, scene, simulation, baker) -> dict:
                   "rotation": scene.rotation.__dict__ if scene.rotation else None,
                   "obstacles": len(scene.obstacles), "meters_per_unit": particles.meters_per_unit},
         "particles": {
+            "units": "mesh units: spacing, smoothing_length [mesh units], sound_speed [mesh units/s], "
+                     "stiffness_k [(mesh units/s)^2], viscosity [mesh units^2/s], drag [1/s]; "
+                     "scene.meters_per_unit metres per mesh unit",
             "count": particles.particle_count,
             "spacing": particles.spacing,
             "smoothing_length": particles.smoothing_length,

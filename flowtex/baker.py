@@ -34,6 +34,8 @@ from flowtex.texels import TexelMap
 
 # The texel cells are coarsened beyond this many (64 MiB of cell starts).
 MAX_TEXEL_CELLS = 1 << 24
+# Flow-map colour of still fluid and of texels with none: zero in both directions.
+STILL_FLOW = (128, 128, 0)
 # Coverage is the SPH estimate of the fluid fraction (1 inside the fluid, 0 outside); alpha
 # rises smoothly between these fractions, so a lone particle leaves a faint mark and a film a
 # solid one with a soft edge about one smoothing length wide.
@@ -257,6 +259,8 @@ class Baker:
 
         self.base_color8 = linear_to_srgb8(self.base_color) if self.base_color is not None else None
         self._buffers: dict[str, np.ndarray] = {}
+        # the first fluid's colour with zero alpha: what uncovered colour texels hold
+        self._clear_dye = np.append(linear_to_srgb8(self.fluid_colors[0]), np.uint8(0))
         self._last_active = np.zeros(0, dtype=np.int64)
         self.stain = np.zeros((self.texel_count, 4), dtype=np.float32) if "stain" in self.maps else None
         self.wetness = np.zeros(self.texel_count, dtype=np.float32) if "wetness" in self.maps else None
@@ -325,10 +329,12 @@ class Baker:
         maps: dict[str, np.ndarray] = {}
         if "color" in self.maps:
             color = self._frame_buffer("color", 4)
-            color[self._last_active] = 0
+            # where the fluid has gone only alpha drops: its colour stays under it, so filtering
+            # and mip-maps blend towards the dye rather than towards black
+            color[self._last_active, 3] = 0
             color[active, :3] = linear_to_srgb8(dye)
             color[active, 3] = to_8bit(alpha)
-            maps["color"] = self._image(color)
+            maps["color"] = self._image(color, self._clear_dye)
         if self.with_trail:
             # stain and wetness follow each particle's whole path since the last frame
             trail_fraction = self.texel_trail.numpy()
@@ -343,7 +349,7 @@ class Baker:
             stain = self._frame_buffer("stain", 4)
             stain[trail, :3] = linear_to_srgb8(self.stain[trail, :3])
             stain[trail, 3] = to_8bit(self.stain[trail, 3])
-            maps["stain"] = self._image(stain)
+            maps["stain"] = self._image(stain, self._clear_dye)
         if self.wetness is not None:
             self.wetness *= math.exp(-self.frame_dt / self.dry_time)
             self.wetness[trail] = np.maximum(self.wetness[trail], trail_alpha)
@@ -355,9 +361,9 @@ class Baker:
                 maps[f"mask_{name}"] = self._image(mask)
         if self.with_velocity:
             flow = np.empty((self.texel_count, 3), dtype=np.uint8)
-            flow[:] = (128, 128, 0)
+            flow[:] = STILL_FLOW
             flow[active] = to_8bit(self._flow_colors(active, fraction[active]))
-            maps["flow"] = self._image(flow)
+            maps["flow"] = self._image(flow, np.array(STILL_FLOW, dtype=np.uint8))
         if self.base_color is not None:
             composite = self._frame_buffer("composite", 3)
             composite[self._last_active] = self.base_color8[self._last_active]
@@ -379,18 +385,22 @@ class Baker:
             buffer = np.zeros((self.texel_count, channels), dtype=np.uint8)
             if name == "composite":
                 buffer[:] = self.base_color8
+            elif channels == 4:
+                buffer[:] = self._clear_dye
             self._buffers[name] = buffer
         return self._buffers[name]
 
-    def _image(self, texel_values: np.ndarray) -> np.ndarray:
-        """Lays 8-bit per-texel values (K,) or (K, C) out as a padded image (H, W) or (H, W, C)."""
+    def _image(self, texel_values: np.ndarray, background: np.ndarray | None = None) -> np.ndarray:
+        """Lays 8-bit per-texel values (K,) or (K, C) out as a padded image (H, W) or (H, W, C);
+        texels beyond the padding take ``background`` (zero by default)."""
         tm = self.texel_map
         channels = texel_values.shape[1:]
+        beyond = np.zeros((1, *channels), dtype=np.uint8) if background is None else background.reshape(1, *channels)
+        padded = np.concatenate([texel_values, beyond])
         if channels == (4,):
             # one 32-bit gather per texel instead of four byte gathers
-            packed = np.append(np.ascontiguousarray(texel_values).view(np.uint32)[:, 0], np.uint32(0))
+            packed = padded.view(np.uint32)[:, 0]
             return packed[self._image_source].view(np.uint8).reshape(tm.height, tm.width, 4)
-        padded = np.concatenate([texel_values, np.zeros((1, *channels), dtype=np.uint8)])
         return padded[self._image_source].reshape(tm.height, tm.width, *channels)
 
     def _flow_frames(self, texel_map: TexelMap) -> np.ndarray:

@@ -66,10 +66,9 @@ def _positive_int(text: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="flowtex", description="Fluids flowing over a mesh, baked into UV textures.")
-    parser.add_argument("--debug", action="store_true", help="show tracebacks")
     commands = parser.add_subparsers(dest="command", required=True)
     bake = commands.add_parser("bake", help="simulate and bake a texture sequence",
-                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                               description="Options left out take the scene file's value, else the default shown.")
     bake.add_argument("mesh", type=Path, help="OBJ, PLY, OFF, STL, GLB or GLTF file")
     bake.add_argument("-o", "--out", type=Path, default=None, help="output folder (default: <mesh name>_flowtex)")
     bake.add_argument("--scene", type=Path, help="scene file (TOML); options given here override it")
@@ -89,19 +88,18 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present, else cpu)")
     bake.add_argument("--usd", action="store_true", help="also write a USD stage of the asset with its baked material")
     bake.add_argument("--usdz", action="store_true", help="also pack the stage and its textures into one .usdz")
-    bake.add_argument("--usd-format", choices=("usda", "usdc"), default="usda", help="USD stage format")
+    bake.add_argument("--usd-format", choices=("usda", "usdc"), default="usda", help="USD stage format (default usda)")
     bake.add_argument("--preview", action="store_true", help="also render previews of the baked model")
     bake.add_argument("--resume", action="store_true",
                       help="continue an interrupted bake in the output folder from its last checkpoint")
     bake.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     bake.add_argument("--debug", action="store_true", help="show tracebacks")
 
-    preview = commands.add_parser("preview", help="render previews of a finished bake",
-                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    preview = commands.add_parser("preview", help="render previews of a finished bake")
     preview.add_argument("out_dir", type=Path, help="a bake's output folder")
     preview.add_argument("--mesh", type=Path, help="the baked mesh (default: the one named in report.json)")
-    preview.add_argument("--views", type=_positive_int, default=4, help="number of still views")
-    preview.add_argument("--size", type=_positive_int, default=512, help="image size in pixels")
+    preview.add_argument("--views", type=_positive_int, default=4, help="number of still views (default 4)")
+    preview.add_argument("--size", type=_positive_int, default=512, help="image size in pixels (default 512)")
     preview.add_argument("--device", default=None, help="cpu or cuda")
     preview.add_argument("--debug", action="store_true", help="show tracebacks")
     return parser
@@ -127,10 +125,15 @@ def scene_from_args(args: argparse.Namespace) -> Scene:
     return scene
 
 
-def run_bake(args: argparse.Namespace) -> int:
+def _quiet_warp(debug: bool) -> None:
+    """Warp's start-up banner and module messages are noise to a user, unless debugging."""
     import warp as wp
 
-    wp.config.quiet = not args.debug
+    wp.config.log_level = wp.LOG_INFO if debug else wp.LOG_WARNING
+
+
+def run_bake(args: argparse.Namespace) -> int:
+    _quiet_warp(args.debug)
     from flowtex.bake import bake
 
     scene = scene_from_args(args)
@@ -179,9 +182,7 @@ def run_bake(args: argparse.Namespace) -> int:
 
 
 def run_preview(args: argparse.Namespace) -> int:
-    import warp as wp
-
-    wp.config.quiet = not args.debug
+    _quiet_warp(args.debug)
     from flowtex.mesh_io import load_mesh
     from flowtex.preview import render_previews
 

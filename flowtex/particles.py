@@ -115,7 +115,7 @@ def seed_particles(surface: Surface, scene: Scene) -> tuple[ParticleModel, State
     up = -gravity / np.linalg.norm(gravity) if np.linalg.norm(gravity) > 0 else np.array([0.0, 1.0, 0.0])
     centers = _top_centers(surface, up, top_count)
 
-    taken = PoissonDisk(MIN_DISTANCE_PER_SPACING * spacing)
+    taken = PoissonDisk(MIN_DISTANCE_PER_SPACING * spacing, rng)
     # no particle starts inside an obstacle
     solids = Obstacles.build(surface, scene.obstacles) if scene.obstacles else None
     faces, barys, fluids = [], [], []
@@ -124,15 +124,24 @@ def seed_particles(surface: Surface, scene: Scene) -> tuple[ParticleModel, State
         if region.is_top:
             center = centers[top_index]
             top_index += 1
-            radius = math.sqrt(areas[i] / math.pi)
-            face, bary, points = sampler.near(center, 3.0 * radius + surface.stats.diagonal * 1e-3, spacing)
-            order = np.argsort(np.linalg.norm(points - center, axis=1), kind="stable")
+            # candidates from a disc a bit wider than the patch, widened until it holds enough
+            reach = 1.6 * math.sqrt(areas[i] / math.pi)
+            while True:
+                face, bary, points = sampler.near(center, reach + surface.stats.diagonal * 1e-3, spacing)
+                order = np.argsort(np.linalg.norm(points - center, axis=1), kind="stable")
+                if solids is not None:
+                    order = order[~solids.inside(face[order], bary[order], points[order])]
+                keep = taken.accept(points[order], limit=counts[i], commit=False)
+                if len(keep) >= counts[i] or reach > surface.stats.diagonal:
+                    break
+                reach *= 2.0
         else:
             face, bary, points = sampler.within(region.contains, spacing)
             order = np.arange(len(face))
-        if solids is not None:
-            order = order[~solids.inside(face[order], bary[order], points[order])]
-        keep = taken.accept(points[order], limit=counts[i])
+            if solids is not None:
+                order = order[~solids.inside(face[order], bary[order], points[order])]
+            keep = taken.accept(points[order], limit=counts[i], commit=False)
+        taken.commit(points[order][keep])
         chosen = order[keep]
         if len(chosen) == 0:
             raise FlowtexError(f"scene: fluids[{i}].source has no room for particles; move or enlarge it")
@@ -296,28 +305,46 @@ class SurfaceSampler:
 
 
 class PoissonDisk:
-    """Accepts points in order, rejecting any closer than ``min_distance`` to one accepted before."""
+    """Poisson-disk subsets of candidate points: no two accepted points, now or from earlier
+    calls, closer than ``min_distance``."""
 
-    def __init__(self, min_distance: float):
+    def __init__(self, min_distance: float, rng: np.random.Generator):
         self.min_distance = min_distance
+        self.rng = rng
         self.accepted: list[np.ndarray] = []
 
-    def accept(self, points: np.ndarray, limit: int) -> np.ndarray:
-        """Indices of the accepted points among ``points`` (at most ``limit``)."""
+    def commit(self, points: np.ndarray) -> None:
+        """Makes ``points`` block later candidates."""
+        self.accepted.append(points)
+
+    def accept(self, points: np.ndarray, limit: int, *, commit: bool = True) -> np.ndarray:
+        """Indices of accepted points among ``points``: the first ``limit`` in the given order;
+        with ``commit`` they block later candidates at once.
+
+        Candidates are taken in a random order (dart throwing), run in rounds on whole arrays:
+        each round takes every eligible candidate with no eligible earlier candidate too close,
+        and rules out those near the ones it took. That is what taking them one by one in the
+        same order gives, in a few dozen rounds rather than a loop over every point.
+        """
         previous = np.concatenate(self.accepted) if self.accepted else np.zeros((0, 3))
-        blocked = np.zeros(len(points), dtype=bool)
+        eligible = np.ones(len(points), dtype=bool)
         if len(previous):
-            blocked = cKDTree(previous).query(points, distance_upper_bound=self.min_distance)[0] < np.inf
-        tree = cKDTree(points)
-        keep = []
-        for index in range(len(points)):
-            if blocked[index]:
-                continue
-            keep.append(index)
-            # only accepted points block others, so only they need a neighbour query
-            blocked[tree.query_ball_point(points[index], self.min_distance)] = True
-            if len(keep) == limit:
-                break
-        keep = np.asarray(keep, dtype=np.int64)
-        self.accepted.append(points[keep])
+            eligible = cKDTree(previous).query(points, distance_upper_bound=self.min_distance)[0] == np.inf
+        rank = self.rng.permutation(len(points))
+        pairs = cKDTree(points).query_pairs(self.min_distance, output_type="ndarray")
+        # each pair as (earlier, later) in the random order
+        swap = rank[pairs[:, 0]] > rank[pairs[:, 1]]
+        pairs[swap] = pairs[swap][:, ::-1]
+        taken = np.zeros(len(points), dtype=bool)
+        while eligible.any():
+            # pairs with a point already taken or ruled out never matter again
+            pairs = pairs[eligible[pairs[:, 0]] & eligible[pairs[:, 1]]]
+            chosen = eligible.copy()
+            chosen[pairs[:, 1]] = False
+            taken |= chosen
+            eligible &= ~chosen
+            eligible[pairs[chosen[pairs[:, 0]], 1]] = False
+        keep = np.flatnonzero(taken)[:limit]
+        if commit:
+            self.commit(points[keep])
         return keep

@@ -16,6 +16,10 @@ from flowtex.mesh_io import MeshData
 
 mat32 = wp.types.matrix(shape=(3, 2), dtype=wp.float32)
 
+# Corner normals average the faces around a vertex that meet its own face at less than this
+# angle, so a sphere's are smooth and a cube's stay sharp.
+SMOOTHING_ANGLE_DEGREES = 60.0
+
 # A face whose area is below this fraction of (bounding-box diagonal)^2 carries no fluid: it is
 # left out of the adjacency, so particles walk straight past it (the capsule's 200 pole slivers).
 DEGENERATE_AREA_FRACTION = 1.0e-12
@@ -45,6 +49,11 @@ class Surface:
         points: Welded vertex positions, shape (V,), wp.vec3 [mesh units].
         faces: Vertex indices per face, shape (F,), wp.vec3i.
         face_normal: Unit normal per face, shape (F,), wp.vec3; zero for degenerate faces.
+        face_corner_normal: Smoothed normal at each corner of each face, shape (F, 3), wp.vec3:
+            the area-weighted mean of the normals of the faces around that corner's vertex
+            within SMOOTHING_ANGLE_DEGREES of this face. Interpolated across a face they give
+            the smooth surface's normal, so forces that depend on the normal (gravity's share
+            along the surface) vary smoothly from face to face instead of in steps.
         face_bary_grad: Per face, rows are the surface gradients of the three barycentric
             coordinates, shape (F,), wp.mat33 [1/mesh units]. ``face_bary_grad[f] @ d`` turns a
             tangent displacement d into the change of barycentrics.
@@ -63,6 +72,7 @@ class Surface:
     points: wp.array
     faces: wp.array
     face_normal: wp.array
+    face_corner_normal: wp.array
     face_bary_grad: wp.array
     face_adjacent: wp.array
     face_jacobian: wp.array
@@ -116,6 +126,8 @@ class Surface:
             points=wp.array(points, dtype=wp.vec3, device=device),
             faces=wp.array(faces.astype(np.int32), dtype=wp.vec3i, device=device),
             face_normal=wp.array(normal, dtype=wp.vec3, device=device),
+            face_corner_normal=wp.array(_corner_normals(faces, normal, 0.5 * double_area), dtype=wp.vec3,
+                                        device=device),
             face_bary_grad=wp.array(bary_grad, dtype=wp.mat33, device=device),
             face_adjacent=wp.array(adjacent, dtype=wp.vec3i, device=device),
             face_jacobian=wp.array(jacobian, dtype=mat32, device=device),
@@ -187,6 +199,31 @@ def seam_edges(faces: np.ndarray, adjacent: np.ndarray, face_uvs: np.ndarray) ->
             differs |= np.any(np.abs(gap) > 1.0e-6, axis=1)
         rows.append(np.stack([face[differs], np.full(differs.sum(), k), other[differs]], axis=1))
     return np.concatenate(rows)
+
+
+def _corner_normals(faces: np.ndarray, normal: np.ndarray, area: np.ndarray) -> np.ndarray:
+    """Smoothed normal per face corner, shape (F, 3, 3); see Surface.face_corner_normal."""
+    corner_face = np.repeat(np.arange(len(faces)), 3)
+    corner_vertex = faces.reshape(-1)
+    order = np.argsort(corner_vertex, kind="stable")
+    sorted_vertex, sorted_face = corner_vertex[order], corner_face[order]
+    starts = np.flatnonzero(np.r_[True, sorted_vertex[1:] != sorted_vertex[:-1]])
+    counts = np.diff(np.r_[starts, len(sorted_vertex)])
+    group = np.repeat(np.arange(len(starts)), counts)
+    # every corner paired with every corner at the same vertex
+    pairs_per_corner = counts[group]
+    left = np.repeat(np.arange(len(sorted_vertex)), pairs_per_corner)
+    offset = np.arange(len(left)) - np.repeat(np.cumsum(pairs_per_corner) - pairs_per_corner, pairs_per_corner)
+    right = starts[group[left]] + offset
+    own, other = sorted_face[left], sorted_face[right]
+    close = np.einsum("nd,nd->n", normal[own], normal[other]) > np.cos(np.radians(SMOOTHING_ANGLE_DEGREES))
+    weighted = area[other[close], None] * normal[other[close]]
+    summed = np.stack([np.bincount(left[close], weighted[:, d], minlength=len(sorted_vertex)) for d in range(3)], 1)
+    length = np.linalg.norm(summed, axis=1, keepdims=True)
+    smooth = np.where(length > 0, summed / np.maximum(length, 1e-300), normal[sorted_face])
+    corner = np.empty_like(smooth)
+    corner[order] = smooth
+    return corner.reshape(len(faces), 3, 3)
 
 
 def _barycentric_gradients(corners, normal, double_area, degenerate) -> np.ndarray:

@@ -15,6 +15,7 @@ def integrate_particles_kernel(
     points: wp.array(dtype=wp.vec3),
     faces: wp.array(dtype=wp.vec3i),
     face_normal: wp.array(dtype=wp.vec3),
+    face_corner_normal: wp.array2d(dtype=wp.vec3),
     face_bary_grad: wp.array(dtype=wp.mat33),
     face_adjacent: wp.array(dtype=wp.vec3i),
     particle_fluid: wp.array(dtype=wp.int32),
@@ -35,13 +36,18 @@ def integrate_particles_kernel(
     """Symplectic Euler on the surface: :math:`v \\leftarrow (v + \\Delta t (a + g_t)) / (1 + \\Delta t \\lambda)`,
     then the particle walks :math:`v \\Delta t` across faces (paper eq. 8, in 3D tangent space).
 
-    :math:`g_t` is gravity projected on the face's plane; :math:`\\lambda` is the fluid's drag on
+    :math:`g_t` is gravity projected on the smooth surface (the normal interpolated from the
+    face's corner normals), then into the face's plane; :math:`\\lambda` is the fluid's drag on
     the substrate, taken implicitly so any drag is stable.
     """
     i = wp.tid()
     face = face_in[i]
     n = face_normal[face]
-    g = gravity[0]
+    b = bary_in[i]
+    # gravity's share along the smooth surface, laid into the face
+    smooth = wp.normalize(b[0] * face_corner_normal[face, 0] + b[1] * face_corner_normal[face, 1]
+                          + b[2] * face_corner_normal[face, 2])
+    g = gravity[0] - wp.dot(gravity[0], smooth) * smooth
     v = v_in[i] + dt * (particle_accel[i] + g - wp.dot(g, n) * n)
     v = (v - wp.dot(v, n) * n) / (1.0 + dt * fluid_drag[particle_fluid[i]])
     walker = SurfaceWalker()
@@ -71,7 +77,8 @@ def integrate_particles(
     wp.launch(
         integrate_particles_kernel,
         dim=particles.particle_count,
-        inputs=[surface.points, surface.faces, surface.face_normal, surface.face_bary_grad, surface.face_adjacent,
+        inputs=[surface.points, surface.faces, surface.face_normal, surface.face_corner_normal, surface.face_bary_grad,
+                surface.face_adjacent,
                 particles.particle_fluid, particles.fluid_drag, control.gravity, particle_accel,
                 state_in.particle_face, state_in.particle_bary, state_in.particle_v, state_in.particle_rho, dt],
         outputs=[state_out.particle_face, state_out.particle_bary, state_out.particle_x, state_out.particle_v,
