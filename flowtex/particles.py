@@ -86,12 +86,18 @@ def meters_per_unit(surface: Surface, scene: Scene) -> float:
     return scene.meters_per_unit if scene.meters_per_unit is not None else 1.0 / surface.stats.diagonal
 
 
-def seed_particles(surface: Surface, scene: Scene) -> tuple[ParticleModel, State]:
+def seed_particles(surface: Surface, scene: Scene, *, poisson: bool = True) -> tuple[ParticleModel, State]:
     """Places every fluid on the surface and derives the particle constants.
 
     The spacing s is chosen so that the particle count fills the fluids' starting area; points
     are Poisson-disk samples at about that spacing. Masses are set so that the density inside
     the starting patches equals each fluid's rest density (no initial pressure kick).
+
+    Args:
+        surface: Where the particles go.
+        scene: The fluids, their sources and the particle count.
+        poisson: Poisson-disk placement; False takes the candidates as they fall (uniform random,
+            clumpier, but quick for millions of particles, as benchmarks want).
 
     Raises:
         FlowtexError: A source region misses the surface.
@@ -115,7 +121,7 @@ def seed_particles(surface: Surface, scene: Scene) -> tuple[ParticleModel, State
     up = -gravity / np.linalg.norm(gravity) if np.linalg.norm(gravity) > 0 else np.array([0.0, 1.0, 0.0])
     centers = _top_centers(surface, up, top_count)
 
-    taken = PoissonDisk(MIN_DISTANCE_PER_SPACING * spacing, rng)
+    taken = PoissonDisk(MIN_DISTANCE_PER_SPACING * spacing if poisson else 0.0, rng)
     # no particle starts inside an obstacle
     solids = Obstacles.build(surface, scene.obstacles) if scene.obstacles else None
     faces, barys, fluids = [], [], []
@@ -328,8 +334,13 @@ class PoissonDisk:
         """
         previous = np.concatenate(self.accepted) if self.accepted else np.zeros((0, 3))
         eligible = np.ones(len(points), dtype=bool)
-        if len(previous):
+        if len(previous) and self.min_distance > 0.0:
             eligible = cKDTree(previous).query(points, distance_upper_bound=self.min_distance)[0] == np.inf
+        if self.min_distance <= 0.0:
+            keep = np.flatnonzero(eligible)[:limit]
+            if commit:
+                self.commit(points[keep])
+            return keep
         rank = self.rng.permutation(len(points))
         pairs = cKDTree(points).query_pairs(self.min_distance, output_type="ndarray")
         # each pair as (earlier, later) in the random order
