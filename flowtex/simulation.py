@@ -22,6 +22,8 @@ from flowtex.surface import Surface
 CFL_SOUND = 0.4
 CFL_VISCOSITY = 0.125
 CFL_FORCE = 0.25
+# How much the Courant number may grow from acceleration before the step is planned anew.
+SPEEDUP_PER_PLAN = 0.1
 
 
 @dataclass
@@ -32,7 +34,7 @@ class StepStatistics:
     dt_min: float = math.inf
     dt_max: float = 0.0
     substeps_per_frame: list[int] = field(default_factory=list)
-    limited_by: dict[str, int] = field(default_factory=lambda: {"sound": 0, "viscosity": 0, "force": 0})
+    limited_by: dict[str, int] = field(default_factory=lambda: {"sound": 0, "speed": 0, "viscosity": 0, "force": 0})
     cfl_max: float = 0.0
     density_error_mean: float = 0.0
     density_error_max: float = 0.0
@@ -87,6 +89,9 @@ class Simulation:
         self.gravity_world = np.asarray(scene.gravity, dtype=np.float64) / particles.meters_per_unit
         self.control = Control(gravity=wp.array([self.gravity_world], dtype=wp.vec3, device=surface.device))
         self.stats = StepStatistics()
+        # a step of zero length evaluates the starting state's forces, which the first frame's
+        # time step must respect (particles started on top of each other push hard)
+        self.solver.step(self.state, self.next_state, self.control, 0.0)
         self.passes = list(self.solver.passes)
         if self.obstacles is not None:
             self.passes.insert(self.passes.index("integrate") + 1, "obstacles")
@@ -112,18 +117,24 @@ class Simulation:
 
     def stable_dt(self) -> tuple[float, str]:
         """The largest stable step for the current state, and which limit sets it."""
+        dt, limit, _ = self._plan_step()
+        return dt, limit
+
+    def _plan_step(self) -> tuple[float, str, float]:
+        """The largest stable step, the limit that sets it, and the largest acceleration."""
         p = self.particles
         h = p.smoothing_length
         speed = float(np.sqrt((self.state.particle_v.numpy() ** 2).sum(axis=1).max(initial=0.0)))
         accel = self.solver.particle_accel.numpy()
         accel_max = float(np.sqrt((accel**2).sum(axis=1).max(initial=0.0))) + float(np.linalg.norm(self.gravity_world))
-        limits = {"sound": CFL_SOUND * h / (p.sound_speed_max + speed)}
+        # the Courant limit is the sound's while the fluid is slower than sound, else the flow's
+        limits = {"sound" if speed <= p.sound_speed_max else "speed": CFL_SOUND * h / (p.sound_speed_max + speed)}
         if p.viscosity_max > 0.0:
             limits["viscosity"] = CFL_VISCOSITY * h * h / p.viscosity_max
         if accel_max > 0.0:
             limits["force"] = CFL_FORCE * math.sqrt(h / accel_max)
         name = min(limits, key=limits.get)
-        return limits[name], name
+        return limits[name], name, accel_max
 
     def advance_frame(self, frame: int) -> None:
         """Simulates one frame's time.
@@ -132,28 +143,43 @@ class Simulation:
             FlowtexError: The frame would need more substeps than ``max_substeps``, or the state
                 became non-finite.
         """
-        dt_stable, limit = self.stable_dt()
-        substeps = max(1, math.ceil(self.frame_dt / dt_stable - 1e-9))
-        if substeps > self.scene.max_substeps:
-            raise FlowtexError(_too_many_substeps(frame, substeps, self.scene.max_substeps, limit))
-        dt = self.frame_dt / substeps
+        remaining = self.frame_dt
+        substeps = 0
         rotating = self.scene.rotation is not None
-        for _ in range(substeps):
-            if rotating:
-                self.control.gravity.assign([gravity_in_model(self.gravity_world, self.scene.rotation, self.time)])
-            self.solver.step(self.state, self.next_state, self.control, dt)
-            if self.obstacles is not None:
-                self.obstacles.enforce(self.state, self.next_state)
-            self.state, self.next_state = self.next_state, self.state
-            self.time += dt
-        self._record(frame, dt, substeps, limit)
+        h = self.particles.smoothing_length
+        while remaining > 0.0:
+            dt_stable, limit, accel_max = self._plan_step()
+            needed = max(1, math.ceil(remaining / dt_stable - 1e-9))
+            if substeps + needed > self.scene.max_substeps:
+                raise FlowtexError(_too_many_substeps(frame, substeps + needed, self.scene.max_substeps, limit))
+            dt = remaining / needed
+            # planned again once the fastest acceleration could have raised the Courant number
+            # by SPEEDUP_PER_PLAN, so fluid that speeds up within a frame does not outrun its step
+            batch = min(needed, max(1, math.floor(SPEEDUP_PER_PLAN * h / max(accel_max * dt * dt, 1e-300))))
+            for _ in range(batch):
+                if rotating:
+                    self.control.gravity.assign([gravity_in_model(self.gravity_world, self.scene.rotation, self.time)])
+                self.solver.step(self.state, self.next_state, self.control, dt)
+                if self.obstacles is not None:
+                    self.obstacles.enforce(self.state, self.next_state)
+                self.state, self.next_state = self.next_state, self.state
+                self.time += dt
+            substeps += batch
+            remaining = 0.0 if batch == needed else remaining - batch * dt
+            self._record_steps(dt, batch, limit)
+        self._record(frame, substeps)
 
-    def _record(self, frame: int, dt: float, substeps: int, limit: str) -> None:
+    def _record_steps(self, dt: float, count: int, limit: str) -> None:
         s = self.stats
-        s.steps += substeps
+        s.steps += count
         s.dt_min, s.dt_max = min(s.dt_min, dt), max(s.dt_max, dt)
+        s.limited_by[limit] += count
+        speed = float(np.sqrt((self.state.particle_v.numpy() ** 2).sum(axis=1).max(initial=0.0)))
+        s.cfl_max = max(s.cfl_max, (self.particles.sound_speed_max + speed) * dt / self.particles.smoothing_length)
+
+    def _record(self, frame: int, substeps: int) -> None:
+        s = self.stats
         s.substeps_per_frame.append(substeps)
-        s.limited_by[limit] += 1
         v = self.state.particle_v.numpy()
         x = self.state.particle_x.numpy()
         if not (np.isfinite(v).all() and np.isfinite(x).all()):
@@ -161,9 +187,6 @@ class Simulation:
                 f"simulation became unstable at frame {frame} (non-finite velocities); "
                 "lower the fluids' stiffness or gravity, or raise max_substeps"
             )
-        speed = float(np.sqrt((v**2).sum(axis=1).max(initial=0.0)))
-        h = self.particles.smoothing_length
-        s.cfl_max = max(s.cfl_max, (self.particles.sound_speed_max + speed) * dt / h)
         rho = self.state.particle_rho.numpy()
         rest = self.particles.host_fluid["rest_density"][self.particles.particle_fluid.numpy()]
         # compression only: below rest density is a free surface, not an error
@@ -188,6 +211,8 @@ def _make_solver(surface: Surface, particles: ParticleModel, scene: Scene):
 def _too_many_substeps(frame: int, substeps: int, cap: int, limit: str) -> str:
     cause = {
         "sound": "the fluids' stiffness (sound speed) is too high for this frame rate; lower stiffness",
+        "speed": "the fluid runs too fast for its particle spacing; lower gravity, raise the fluids' drag, "
+                 "or use fewer particles",
         "viscosity": "a fluid's viscosity is too high for this particle spacing; lower viscosity or the particle count",
         "force": "forces are too strong (gravity or pressure); lower gravity or stiffness",
     }[limit]

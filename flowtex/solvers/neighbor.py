@@ -202,8 +202,9 @@ class SolverNeighbor:
         particles: Per-particle and per-fluid constants (mass, stiffness, viscosity, ...).
         artificial_viscosity: Monaghan's alpha, damping only approaching pairs; it keeps an
             inviscid fluid from ringing without a separate viscosity pass.
-        max_neighbors: Capacity of each particle's neighbour list; at rest a particle has about
-            12, and neighbours beyond the capacity are dropped and counted in ``neighbor_overflow``.
+        max_neighbors: Starting capacity of each particle's neighbour list; at rest a particle
+            has about 12. On the CPU a list that overflows is doubled and built again; on a GPU
+            neighbours beyond it are dropped and counted in ``neighbor_overflow``.
     """
 
     def __init__(self, surface: Surface, particles: ParticleModel, *, artificial_viscosity: float = 0.02,
@@ -248,7 +249,8 @@ class SolverNeighbor:
 
     def diagnostics(self) -> dict:
         """What the report says about this solver: list builds and neighbours dropped."""
-        return {"neighbor_list_builds": self.list_builds, "neighbor_overflow": int(self.neighbor_overflow.numpy()[0])}
+        return {"neighbor_list_builds": self.list_builds, "neighbor_capacity": self.neighbor_index.shape[1],
+                "neighbor_overflow": int(self.neighbor_overflow.numpy()[0])}
 
     def checkpoint_arrays(self) -> dict[str, wp.array]:
         """The solver's own arrays that carry over from step to step (the lists in use, and the
@@ -276,13 +278,23 @@ class SolverNeighbor:
     def find_neighbors(self, state: State) -> None:
         s, p = self.surface, self.particles
         self.grid.build(state.particle_x, self.neighbor_reach)
-        wp.launch(
-            find_neighbors,
-            dim=p.particle_count,
-            inputs=[self.grid.id, state.particle_x, state.particle_face, s.face_normal, self.neighbor_reach],
-            outputs=[self.neighbor_count, self.neighbor_index, self.neighbor_overflow],
-            device=s.device,
-        )
+        while True:
+            dropped_before = int(self.neighbor_overflow.numpy()[0]) if self.reuse_lists else 0
+            wp.launch(
+                find_neighbors,
+                dim=p.particle_count,
+                inputs=[self.grid.id, state.particle_x, state.particle_face, s.face_normal, self.neighbor_reach],
+                outputs=[self.neighbor_count, self.neighbor_index, self.neighbor_overflow],
+                device=s.device,
+            )
+            # on the CPU a full list is grown and built again at once (crushed or overlapping
+            # fluid); on a GPU that check would stall every step, so drops are only counted
+            if not self.reuse_lists or int(self.neighbor_overflow.numpy()[0]) == dropped_before:
+                break
+            capacity = 2 * self.neighbor_index.shape[1]
+            self.neighbor_index = wp.zeros((p.particle_count, capacity), dtype=wp.int32, device=s.device)
+            # the drops of the attempt just undone do not count: they were never used
+            self.neighbor_overflow.assign([dropped_before])
         if self.reuse_lists:
             self.listed_x.assign(state.particle_x)
             self.lists_valid = True

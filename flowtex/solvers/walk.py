@@ -76,7 +76,8 @@ def walk_on_surface(
                     exit_corner = k
         bary = w.bary + exit_fraction * delta
         if exit_corner < 0:
-            w.bary = bary
+            # renormalised, or float32 rounding drifts the sum over thousands of steps
+            w.bary = bary / (bary[0] + bary[1] + bary[2])
             w.displacement = wp.vec3(0.0)
             return w
         bary[exit_corner] = 0.0
