@@ -145,15 +145,20 @@ def test_flow_map_points_down_the_uv_sphere_in_uv(tmp_path):
     assert np.median(flow[..., 1][alpha]) < 0.45
 
 
-def test_failed_bake_keeps_finished_frames_and_says_where_it_stopped(tmp_path, monkeypatch):
+def fail_at_frame(monkeypatch, failing_frame: int, error: BaseException) -> None:
+    """Makes the simulation raise ``error`` when it starts frame ``failing_frame``."""
     original = Simulation.advance_frame
 
-    def fail_at_frame_three(self, frame):
-        if frame == 3:
-            raise FlowtexError("simulated failure")
+    def advance_frame(self, frame):
+        if frame == failing_frame:
+            raise error
         original(self, frame)
 
-    monkeypatch.setattr(Simulation, "advance_frame", fail_at_frame_three)
+    monkeypatch.setattr(Simulation, "advance_frame", advance_frame)
+
+
+def test_failed_bake_keeps_finished_frames_and_says_where_it_stopped(tmp_path, monkeypatch):
+    fail_at_frame(monkeypatch, 3, FlowtexError("simulated failure"))
     with pytest.raises(FlowtexError, match="simulated failure"):
         bake(uv_sphere(), small_scene(frames=5), out_dir=tmp_path, device="cpu")
     report = json.loads((tmp_path / "report.json").read_text())
@@ -204,13 +209,7 @@ def test_resume_after_a_failure_gives_the_same_images_as_one_run(tmp_path, monke
     bake(uv_sphere(), scene, out_dir=tmp_path / "whole", device="cpu")
 
     original = Simulation.advance_frame
-
-    def fail_at_frame_six(self, frame):
-        if frame == 6:
-            raise KeyboardInterrupt
-        original(self, frame)
-
-    monkeypatch.setattr(Simulation, "advance_frame", fail_at_frame_six)
+    fail_at_frame(monkeypatch, 6, KeyboardInterrupt())
     with pytest.raises(KeyboardInterrupt):
         bake(uv_sphere(), scene, out_dir=tmp_path / "cut", device="cpu", checkpoint_seconds=0.0)
     report = json.loads((tmp_path / "cut" / "report.json").read_text())
@@ -229,13 +228,7 @@ def test_resume_after_a_failure_gives_the_same_images_as_one_run(tmp_path, monke
 
 def test_resume_refuses_a_checkpoint_of_other_settings(tmp_path, monkeypatch):
     original = Simulation.advance_frame
-
-    def fail_at_frame_four(self, frame):
-        if frame == 4:
-            raise FlowtexError("stop")
-        original(self, frame)
-
-    monkeypatch.setattr(Simulation, "advance_frame", fail_at_frame_four)
+    fail_at_frame(monkeypatch, 4, FlowtexError("stop"))
     with pytest.raises(FlowtexError):
         bake(uv_sphere(), small_scene(frames=5), out_dir=tmp_path, device="cpu", checkpoint_seconds=0.0)
     monkeypatch.setattr(Simulation, "advance_frame", original)
