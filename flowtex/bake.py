@@ -16,6 +16,7 @@ import warp as wp
 
 from flowtex import checkpoint
 from flowtex.baker import Baker
+from flowtex.budget import check_memory, resolve_device, uv_covered_fraction
 from flowtex.errors import FlowtexError
 from flowtex.images import ImageWriter, write_atomically
 from flowtex.mesh_io import MeshData, load_mesh, write_obj
@@ -165,9 +166,9 @@ def bake(
     with phases("load"):
         if not isinstance(mesh, MeshData):
             mesh = load_mesh(mesh)
+    device = resolve_device(device)
+    check_memory(scene, len(mesh.faces), device, covered_fraction=uv_covered_fraction(mesh.face_uvs))
     _prepare_folder(out_dir)
-    wp.init()
-    device = wp.get_device(device if device is not None else ("cuda" if wp.is_cuda_available() else "cpu"))
     report: dict = {"flowtex": _version(), "device": device.alias, "status": "running"}
     writer: ImageWriter | None = None
     pipeline: FramePipeline | None = None

@@ -19,7 +19,13 @@ UV policy. ``face_uvs`` is the bake target, so each surface point needs a texel 
   [0, 1] and so tile the texture (BoxTextured.glb's run to 6), a fresh atlas is computed with
   :func:`unwrap_uvs` over the whole mesh, ``uvs_generated`` is set and a note says why. The file's
   UVs are kept in ``source_face_uvs`` so the asset's own texture can still be sampled.
-- Overlapping or mirrored islands inside [0, 1] are not detected; such a layout is used as given.
+- Overlapping or mirrored islands in the file's UVs are used as given, with a note naming the first
+  few faces: flowtex bakes each texel from its point on the 3D surface, so a mirrored island bakes
+  correctly, and where islands overlap one face (the lowest index) takes the shared texels.
+
+Topology. Faces with the same three points as an earlier face are dropped (one of each is kept), and
+a note says so; edges shared by three or more faces (non-manifold) are kept, with a note: the
+surface treats them as walls.
 
 UVs follow the OBJ convention, v = 0 at the bottom row of the image; trimesh converts glTF's
 top-down v to it on load.
@@ -49,6 +55,17 @@ WELD_TOLERANCE = 1e-6
 
 UV_TOLERANCE = 0.06
 """How far outside [0, 1] a file's UV corner may lie and still be baked into as it is."""
+
+MAX_COORDINATE = 1e18
+"""Largest coordinate a vertex may have: the surface is stored in float32, where squared lengths of
+larger values overflow."""
+
+UV_CHECK_RESOLUTION = 256
+"""Side of the grid whose texel centres are tested for overlapping UV triangles: coarse enough to be
+quick, fine enough to catch any overlap that would cost a visible part of a bake."""
+
+NOTE_FACE_COUNT = 5
+"""How many faces a note names before it says "..."."""
 
 ATLAS_PADDING_TEXELS = 2
 """Gap xatlas leaves around each chart, in texels of the atlas it sizes for itself (a few hundred to
@@ -136,8 +153,9 @@ def load_mesh(path: str | os.PathLike) -> MeshData:
         The welded mesh; see the module docstring for how its UVs are chosen.
 
     Raises:
-        FlowtexError: The file is missing, empty, of an unknown format, unreadable, has no faces,
-            or has vertices with NaN or infinite coordinates.
+        FlowtexError: The file is missing, unreadable, empty or of an unknown format; trimesh
+            cannot parse it; it is a point cloud or has no faces, or none with any area; or its
+            faces use vertices with NaN, infinite or huge (beyond ``MAX_COORDINATE``) coordinates.
     """
     path = Path(path)
     scene = _read_scene(path)
@@ -147,18 +165,50 @@ def load_mesh(path: str | os.PathLike) -> MeshData:
     vertex_offsets = np.cumsum([0] + [len(part.vertices) for part in parts])
     vertices = np.concatenate([part.vertices for part in parts])
     corner_vertices = np.concatenate([part.faces + offset for part, offset in zip(parts, vertex_offsets)])
-    nonfinite = ~np.isfinite(vertices[np.unique(corner_vertices)]).all(axis=1)
+    used_vertices = vertices[np.unique(corner_vertices)]
+    nonfinite = ~np.isfinite(used_vertices).all(axis=1)
     if nonfinite.any():
         raise FlowtexError(
             f"{path}: {nonfinite.sum()} vertices have NaN or infinite coordinates; "
             "fix or remove them and re-export the mesh"
         )
+    largest = np.abs(used_vertices).max()
+    if largest > MAX_COORDINATE:
+        raise FlowtexError(
+            f"{path}: a vertex coordinate reaches {largest:.3g}, beyond the {MAX_COORDINATE:.0e} that 32-bit "
+            "arithmetic on the surface can hold; scale the mesh down or remove stray vertices"
+        )
     points, faces = _weld(vertices, corner_vertices)
+    has_area = _has_area(points, faces)
+    if not has_area.any():
+        raise FlowtexError(
+            f"{path}: all {len(faces)} faces have zero area (their corners coincide or lie on a line); "
+            "flowtex needs a surface to pour onto"
+        )
 
     part_face_counts = [len(part.faces) for part in parts]
     face_part = np.repeat(np.arange(len(parts), dtype=np.int32), part_face_counts)
     materials, part_material = _distinct_materials(parts)
     face_material = part_material[face_part]
+    source_face_uvs = _source_face_uvs(parts)
+
+    # Notes number triangles from 0 as trimesh reads them (the file's order for a triangle mesh; a
+    # polygon's triangles follow all the first triangles), counting duplicates that are dropped.
+    file_face = np.flatnonzero(_first_of_each_point_set(faces))
+    if len(file_face) < len(faces):
+        dropped = np.setdiff1d(np.arange(len(faces)), file_face)
+        notes.append(
+            f"{path.name}: dropped {_count(len(dropped), 'duplicate face')}, each with the same three points as "
+            f"an earlier face ({_face_list(dropped)}); one of each is kept"
+        )
+        faces, face_part, face_material = faces[file_face], face_part[file_face], face_material[file_face]
+        source_face_uvs = None if source_face_uvs is None else source_face_uvs[file_face]
+    nonmanifold = _nonmanifold_edge_count(faces[has_area[file_face]])
+    if nonmanifold:
+        notes.append(
+            f"{path.name}: {_count(nonmanifold, 'edge')} shared by three or more faces (non-manifold); the "
+            "mesh is kept and the fluid treats such edges as walls"
+        )
     if path.suffix.lower() == ".obj" and materials == (DEFAULT_MATERIAL,) and _names_mtllib(path):
         notes.append(
             f"{path.name} names a material library that could not be read: using a plain white material"
@@ -170,10 +220,10 @@ def load_mesh(path: str | os.PathLike) -> MeshData:
         if part.has_colors
     )
 
-    source_face_uvs = _source_face_uvs(parts)
     reason = _why_uvs_unusable(source_face_uvs, parts, path)
     if reason is None:
         face_uvs = source_face_uvs
+        notes.extend(_uv_layout_notes(faces, face_uvs, file_face, path))
     else:
         face_uvs, chart_count = _atlas(points, faces)
         kept = "" if source_face_uvs is None else "; its own UVs are kept for sampling its texture"
@@ -217,11 +267,15 @@ def _read_scene(path: Path) -> trimesh.Scene:
         raise FlowtexError(f"{path}: is not a file; pass the mesh file itself")
     format_name = MESH_FORMATS.get(path.suffix.lower())
     if format_name is None:
-        raise FlowtexError(
-            f"{path}: unknown mesh format '{path.suffix}'; use OBJ, PLY, OFF, STL, GLB or GLTF"
-        )
+        format_text = f"unknown mesh format '{path.suffix}'" if path.suffix else "no file extension to tell its format"
+        raise FlowtexError(f"{path}: {format_text}; use OBJ, PLY, OFF, STL, GLB or GLTF")
     if path.stat().st_size == 0:
         raise FlowtexError(f"{path}: file is empty; re-export the mesh")
+    try:
+        with path.open("rb") as file:
+            file.read(1)
+    except OSError as error:
+        raise FlowtexError(f"{path}: cannot be read ({error.strerror}); check its permissions") from None
     # Without split_objects an OBJ's `o` objects that share a material would become one part.
     options = {"split_objects": True} if format_name == "OBJ" else {}
     try:
@@ -243,7 +297,15 @@ def _flatten(scene: trimesh.Scene, path: Path) -> list[_Part]:
         if len(getattr(scene.geometry[scene.graph[node][1]], "faces", ()))
     ]
     if not nodes:
-        raise FlowtexError(f"{path}: has no faces; flowtex needs a surface mesh, not a point cloud")
+        vertex_count = sum(
+            len(getattr(scene.geometry[scene.graph[node][1]], "vertices", ())) for node in scene.graph.nodes_geometry
+        )
+        if vertex_count:
+            raise FlowtexError(
+                f"{path}: has no faces, only {vertex_count} vertices (a point cloud); flowtex needs a surface "
+                "mesh of triangles or polygons"
+            )
+        raise FlowtexError(f"{path}: has no faces and no vertices; re-export the mesh")
     geometry_node_counts = {}
     for node in nodes:
         geometry_name = scene.graph[node][1]
@@ -313,6 +375,150 @@ def _weld(vertices: np.ndarray, corner_vertices: np.ndarray) -> tuple[np.ndarray
     point_of_cluster[order] = np.arange(len(order))
     point_of_position = point_of_cluster[cluster_index.reshape(-1)]
     return positions[first_position[order]], point_of_position[np.searchsorted(used, corner_vertices)]
+
+
+def _has_area(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Whether each face has an area the surface can carry fluid on, shape (F,), bool."""
+    # The surface's own threshold, so that notes count the edges it will treat as walls.
+    from flowtex.surface import DEGENERATE_AREA_FRACTION
+
+    corners = points[faces]
+    double_area = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    diagonal = np.linalg.norm(np.ptp(points, axis=0))
+    return double_area > 2.0 * DEGENERATE_AREA_FRACTION * diagonal**2
+
+
+def _first_of_each_point_set(faces: np.ndarray) -> np.ndarray:
+    """Whether each face is the first with its three points (in any order or winding), shape (F,), bool."""
+    _, first = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
+    kept = np.zeros(len(faces), dtype=bool)
+    kept[first] = True
+    return kept
+
+
+def _count(count: int, thing: str) -> str:
+    return f"{count} {thing}{'s' * (count != 1)}"
+
+
+def _face_list(faces: np.ndarray) -> str:
+    """The first few triangle numbers of a sorted list, for a note: "triangles 3, 4 and 20 more"."""
+    shown = ", ".join(str(f) for f in faces[:NOTE_FACE_COUNT])
+    more = f" and {len(faces) - NOTE_FACE_COUNT} more" if len(faces) > NOTE_FACE_COUNT else ""
+    return f"triangle{'s' * (len(faces) > 1)} {shown}{more}"
+
+
+def _nonmanifold_edge_count(faces: np.ndarray) -> int:
+    """Edges shared by three or more of ``faces`` (pass those with area: slivers are left out of the
+    surface's adjacency too)."""
+    edges = np.sort(faces[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return int(np.sum(counts > 2))
+
+
+def _uv_layout_notes(faces: np.ndarray, face_uvs: np.ndarray, file_face: np.ndarray, path: Path) -> list[str]:
+    """Notes on mirrored and overlapping UV triangles of the file's UVs, naming the first faces.
+
+    Args:
+        faces: Triangles, shape (F, 3), int, into the welded points.
+        face_uvs: UV per corner, shape (F, 3, 2), finite.
+        file_face: Each face's number as read, before duplicates were dropped, shape (F,), int.
+        path: The mesh file, for the notes.
+    """
+    notes = []
+    unaffected = "the bake stays correct: flowtex bakes each texel from its point on the 3D surface"
+    edge_u, edge_v = face_uvs[:, 1] - face_uvs[:, 0], face_uvs[:, 2] - face_uvs[:, 0]
+    signed_area = edge_u[:, 0] * edge_v[:, 1] - edge_u[:, 1] * edge_v[:, 0]
+    mirrored = signed_area < 0.0
+    if mirrored.any():
+        island = _uv_islands(faces, face_uvs)
+        island_mirrored = np.bincount(island, weights=mirrored) == np.bincount(island, weights=signed_area != 0.0)
+        whole = np.unique(island[mirrored & island_mirrored[island]])
+        folded = int(np.sum(mirrored & ~island_mirrored[island]))
+        parts = [_count(len(whole), "whole island") if len(whole) else "",
+                 f"{_count(folded, 'face')} in islands that run the other way" if folded else ""]
+        where = " and ".join(p for p in parts if p)
+        notes.append(
+            f"{path.name}: mirrored UVs on {_count(int(mirrored.sum()), 'face')} ({where}), whose UV triangles "
+            f"wind against their 3D faces: {_face_list(file_face[mirrored])}; {unaffected}"
+        )
+    texels, pairs = _overlapping_uv_faces(face_uvs, UV_CHECK_RESOLUTION)
+    if texels:
+        shown = ", ".join(f"{a} and {b}" for a, b in file_face[pairs[:NOTE_FACE_COUNT]])
+        more = f" and {len(pairs) - NOTE_FACE_COUNT} more pairs" if len(pairs) > NOTE_FACE_COUNT else ""
+        notes.append(
+            f"{path.name}: UV triangles of different faces overlap ({_count(texels, 'texel')} of "
+            f"{UV_CHECK_RESOLUTION}x{UV_CHECK_RESOLUTION} claimed twice or more): triangles {shown}{more}; "
+            f"{unaffected}, and where islands overlap one face takes the shared texels"
+        )
+    return notes
+
+
+def _uv_islands(faces: np.ndarray, face_uvs: np.ndarray) -> np.ndarray:
+    """UV island of each face, shape (F,), int: faces are joined across an edge whose two ends have the
+    same points and the same UVs in both faces."""
+    face_count = len(faces)
+    ends = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
+    end_uvs = np.stack([face_uvs, np.roll(face_uvs, -1, axis=1)], axis=2).reshape(-1, 2, 2)
+    flip = ends[:, 0] > ends[:, 1]
+    ends[flip] = ends[flip, ::-1]
+    end_uvs[flip] = end_uvs[flip, ::-1]
+    keys = np.concatenate([ends.astype(np.float64), end_uvs.reshape(-1, 4)], axis=1)
+    _, edge = np.unique(keys, axis=0, return_inverse=True)
+    # faces and edges are the nodes of one graph; a face links to its three edges
+    owner = np.repeat(np.arange(face_count), 3)
+    graph = scipy.sparse.coo_matrix(
+        (np.ones(len(owner), dtype=np.int8), (owner, face_count + edge.reshape(-1))),
+        shape=(face_count + edge.max() + 1,) * 2,
+    )
+    _, label = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    return np.unique(label[:face_count], return_inverse=True)[1].reshape(-1)
+
+
+def _overlapping_uv_faces(face_uvs: np.ndarray, resolution: int) -> tuple[int, np.ndarray]:
+    """Texel centres of a ``resolution``-square grid over [0, 1]^2 that lie inside two or more faces' UV
+    triangles.
+
+    A centre counts as inside when it is at least a thousandth of a texel from every edge, so faces
+    that merely share an edge do not overlap.
+
+    Returns:
+        The number of such texels, and the pairs of faces (the two lowest face indices at each such
+        texel), shape (P, 2), int64, sorted and distinct.
+    """
+    uv = np.asarray(face_uvs, np.float64) * resolution
+    a, b, c = uv[:, 0], uv[:, 1], uv[:, 2]
+    double_area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    # texel centres sit at k + 0.5; each face is tried on the centres inside its bounding box
+    low = np.clip(np.ceil(uv.min(axis=1) - 0.5), 0, resolution).astype(np.int64)
+    high = np.clip(np.floor(uv.max(axis=1) - 0.5), -1, resolution - 1).astype(np.int64)
+    size = np.maximum(high - low + 1, 0)
+    live = np.flatnonzero((np.abs(double_area) > 1e-9) & (size[:, 0] > 0) & (size[:, 1] > 0))
+    claims = []
+    # bounded batches keep memory flat however many centres the faces' boxes hold
+    box_counts = size[live, 0] * size[live, 1]
+    batch_of = np.cumsum(box_counts) // (1 << 20)
+    for batch in np.unique(batch_of):
+        chosen = live[batch_of == batch]
+        counts = size[chosen, 0] * size[chosen, 1]
+        face = np.repeat(chosen, counts)
+        offset = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+        x = low[face, 0] + offset % size[face, 0]
+        y = low[face, 1] + offset // size[face, 0]
+        p = np.stack([x + 0.5, y + 0.5], axis=1)
+        inside = np.ones(len(face), dtype=bool)
+        for start, end in ((a, b), (b, c), (c, a)):
+            edge = end[face] - start[face]
+            # signed distance of p from the edge, positive on the triangle's side
+            side = edge[:, 0] * (p[:, 1] - start[face, 1]) - edge[:, 1] * (p[:, 0] - start[face, 0])
+            distance = side * np.sign(double_area[face]) / np.maximum(np.linalg.norm(edge, axis=1), 1e-300)
+            inside &= distance > 1e-3
+        claims.append(np.stack([y[inside] * resolution + x[inside], face[inside]], axis=1))
+    claims = np.concatenate(claims) if claims else np.zeros((0, 2), dtype=np.int64)
+    claims = claims[np.lexsort((claims[:, 1], claims[:, 0]))]
+    _, first, count = np.unique(claims[:, 0], return_index=True, return_counts=True)
+    shared = first[count > 1]
+    pairs = np.unique(np.stack([claims[shared, 1], claims[shared + 1, 1]], axis=1), axis=0)
+    return len(shared), pairs
 
 
 def _distinct_materials(parts: list[_Part]) -> tuple[tuple[Material, ...], np.ndarray]:
@@ -410,8 +616,13 @@ def _why_uvs_unusable(source_face_uvs: np.ndarray | None, parts: list[_Part], pa
 
 def _atlas(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, int]:
     """Unwrap with xatlas; returns the UV per face corner, shape (F, 3, 2), float64, and the chart count."""
+    # xatlas works in float32 and loops forever on coordinates whose squares overflow; the atlas does
+    # not depend on the mesh's position or size, so it gets the mesh centred and one unit across.
+    lower, upper = points.min(axis=0), points.max(axis=0)
+    scale = np.linalg.norm(upper - lower)
+    unit_points = (points - 0.5 * (lower + upper)) / (scale if scale > 0.0 else 1.0)
     atlas = xatlas.Atlas()
-    atlas.add_mesh(np.asarray(points, np.float32), np.asarray(faces, np.uint32))
+    atlas.add_mesh(unit_points.astype(np.float32), np.asarray(faces, np.uint32))
     pack_options = xatlas.PackOptions()
     pack_options.padding = ATLAS_PADDING_TEXELS
     atlas.generate(pack_options=pack_options)

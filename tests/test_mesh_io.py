@@ -1,4 +1,5 @@
 import functools
+import os
 from pathlib import Path
 
 import numpy as np
@@ -189,6 +190,15 @@ def test_unwrap_uvs_keeps_face_order(tmp_path):
     assert np.quantile(mismatch, 0.9) < 0.05
 
 
+@pytest.mark.parametrize("scale", [1e-9, 1e12])
+def test_unwrap_uvs_is_the_same_at_any_size_and_place(scale):
+    # xatlas loops forever on float32 overflow, and its charts depend on the mesh's size
+    torus = trimesh.creation.torus(1.0, 0.3)
+    face_uvs = unwrap_uvs(torus.vertices, torus.faces)
+    moved = unwrap_uvs(torus.vertices * scale + 5.0 * scale, torus.faces)
+    np.testing.assert_allclose(moved, face_uvs, atol=1e-4)
+
+
 def two_box_scene(tmp_path, right_transform) -> Path:
     """A GLB of a red box moved to x = -2 and a blue box placed by right_transform."""
     scene = trimesh.Scene()
@@ -299,9 +309,13 @@ def test_obj_whose_mtllib_is_missing_gets_the_default_material_and_a_note(tmp_pa
         ("missing.obj", None, "file not found"),
         ("points.xyz", "0 0 0\n", "unknown mesh format '.xyz'"),
         ("empty.obj", "", "file is empty"),
-        ("cloud.obj", TRIANGLE, "has no faces"),
+        ("noformat", "v 0 0 0\n", "no file extension"),
+        ("cloud.obj", TRIANGLE, "has no faces, only 3 vertices (a point cloud)"),
         ("cloud.ply", "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
-         "property float z\nend_header\n0 0 0\n", "has no faces"),
+         "property float z\nend_header\n0 0 0\n", "has no faces, only 1 vertices (a point cloud)"),
+        ("cloud.off", "OFF\n3 0 0\n0 0 0\n1 0 0\n0 1 0\n", "(a point cloud)"),
+        ("comments.obj", "# nothing but a comment\n", "has no faces and no vertices"),
+        ("flat.obj", "v 0 0 0\nv 1 0 0\nv 2 0 0\nv 0 0 0\nf 1 2 3\nf 1 4 2\n", "all 2 faces have zero area"),
         ("nan.obj", "v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n", "NaN or infinite"),
         ("inf.off", "OFF\n3 1 0\n0 0 0\ninf 0 0\n0 1 0\n3 0 1 2\n", "NaN or infinite"),
         ("broken.glb", "this is not a glb", "trimesh could not read it as GLB"),
@@ -325,6 +339,91 @@ def test_bad_input_raises_one_line_error_naming_the_file(tmp_path, name, content
 def test_folder_instead_of_file_raises(tmp_path):
     with pytest.raises(FlowtexError, match="is not a file"):
         load_mesh(tmp_path)
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root reads files whatever their permissions")
+def test_unreadable_file_raises(tmp_path):
+    path = write(tmp_path / "locked.obj", f"{TRIANGLE}f 1 2 3\n")
+    path.chmod(0)
+    with pytest.raises(FlowtexError, match="cannot be read .*check its permissions"):
+        load_mesh(path)
+
+
+# ---------------------------------------------------------------- meshes that load, with a note
+
+QUAD = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
+
+
+def test_duplicate_faces_are_dropped_once_each_with_a_note(tmp_path):
+    obj = write(
+        tmp_path / "doubled.obj",
+        f"{QUAD}vt 0 0\nvt 0.5 0\nvt 0.5 0.5\nvt 0 0.5\nvt 1 1\n"
+        # triangle 2 repeats 0 rotated, triangle 3 repeats 1 with the other winding and other UVs
+        "f 1/1 2/2 3/3\nf 1/1 3/3 4/4\nf 2/2 3/3 1/1\nf 4/5 3/5 1/5\n",
+    )
+    mesh = load_mesh(obj)
+    np.testing.assert_array_equal(mesh.faces, [[0, 1, 2], [0, 2, 3]])
+    np.testing.assert_allclose(mesh.face_uvs[1], [[0, 0], [0.5, 0.5], [0, 0.5]])
+    assert mesh.face_part.shape == mesh.face_material.shape == (2,)
+    (note,) = mesh.notes
+    assert "dropped 2 duplicate faces" in note and "triangles 2, 3" in note
+
+
+def test_non_manifold_edges_are_kept_with_a_note(tmp_path):
+    # three triangles on the edge from (0, 0, 0) to (1, 0, 0), like pages of a book
+    off = write(tmp_path / "book.off", "OFF\n5 3 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n0 -1 0\n3 0 1 2\n3 1 0 3\n3 0 1 4\n")
+    mesh = load_mesh(off)
+    assert len(mesh.faces) == 3
+    assert edge_face_counts(mesh.faces).max() == 3
+    assert any("1 edge shared by three or more faces (non-manifold)" in note for note in mesh.notes)
+
+
+def test_zero_area_slivers_do_not_count_as_non_manifold(shared_meshes):
+    mesh = load_shared(shared_meshes, "capsule.obj")
+    assert mesh.notes == ()
+
+
+def test_mirrored_uvs_are_used_with_a_note_naming_the_faces(tmp_path):
+    # triangle 1's UVs wind clockwise while its 3D corners wind counter-clockwise about +z
+    obj = write(
+        tmp_path / "mirrored.obj",
+        f"{QUAD}v 2 0 0\nv 2 1 0\nvt 0 0\nvt 0.4 0\nvt 0.4 0.4\nvt 0.9 0\nvt 0.5 0.4\nvt 0.9 0.4\n"
+        "f 1/1 2/2 3/3\nf 2/4 5/5 6/6\n",
+    )
+    mesh = load_mesh(obj)
+    assert not mesh.uvs_generated
+    (note,) = mesh.notes
+    assert "mirrored UVs on 1 face (1 whole island)" in note and "triangle 1;" in note
+    assert "the bake stays correct" in note
+
+
+def test_overlapping_uvs_are_used_with_a_note_naming_the_faces(tmp_path):
+    # two separate triangles laid on the same UV triangle, and a third apart from both
+    obj = write(
+        tmp_path / "stacked.obj",
+        f"{QUAD}v 5 0 0\nv 6 0 0\nv 5 1 0\nv 9 0 0\nv 10 0 0\nv 9 1 0\n"
+        "vt 0 0\nvt 0.5 0\nvt 0 0.5\nvt 0.6 0.6\nvt 0.9 0.6\nvt 0.6 0.9\n"
+        "f 5/1 6/2 7/3\nf 1/1 2/2 4/3\nf 8/4 9/5 10/6\n",
+    )
+    mesh = load_mesh(obj)
+    (note,) = mesh.notes
+    assert "overlap" in note and "triangles 0 and 1;" in note and "one face takes the shared texels" in note
+
+
+def test_faces_sharing_edges_in_uv_do_not_overlap(tmp_path):
+    # a fan of triangles around a centre, laid out in UV as they are in 3D: edges and a corner shared
+    corners = np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0, 2 * np.pi, 9)[:-1]])
+    lines = ["v 0 0 0"] + [f"v {x} {y} 0" for x, y in corners]
+    lines += ["vt 0.5 0.5"] + [f"vt {0.5 + 0.4 * x} {0.5 + 0.4 * y}" for x, y in corners]
+    lines += [f"f 1/1 {i + 2}/{i + 2} {(i + 1) % 8 + 2}/{(i + 1) % 8 + 2}" for i in range(8)]
+    mesh = load_mesh(write(tmp_path / "fan.obj", "\n".join(lines) + "\n"))
+    assert mesh.notes == ()
+
+
+def test_duck_overlapping_mirrored_halves_get_both_notes(shared_meshes):
+    mesh = load_shared(shared_meshes, "Duck.glb")
+    assert any("mirrored UVs" in note for note in mesh.notes)
+    assert any("overlap" in note for note in mesh.notes)
 
 
 # ---------------------------------------------------------------- the shared public meshes
@@ -368,7 +467,10 @@ def test_welded_spot_is_closed(shared_meshes, name):
 
 def test_spot_keeps_its_own_slightly_outside_uvs(shared_meshes):
     mesh = load_shared(shared_meshes, "spot_triangulated.obj")
-    assert not mesh.uvs_generated and mesh.notes == ()
+    assert not mesh.uvs_generated
+    # spot's UVs are otherwise clean: one mirrored island and one folded face, no overlaps
+    (note,) = mesh.notes
+    assert "mirrored UVs on 177 faces" in note and "1 whole island" in note
     assert mesh.face_uvs.min() == pytest.approx(-0.0522421)
     # spot's OBJ has no mtllib; trimesh's 2x2 grey placeholder must not pass for its texture.
     assert mesh.materials == (DEFAULT_MATERIAL,)

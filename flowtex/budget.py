@@ -1,0 +1,323 @@
+"""Memory a bake will need, estimated before anything large is allocated.
+
+A bake's memory grows with three inputs: the particle count (particle state, neighbour lists, the
+seeding's candidate points), the texture resolution (the texel map and the baker's per-texel
+buffers and images) and, for the field solver, the field resolution. :func:`estimate_bake_memory`
+adds up the bytes per element of every large buffer the bake allocates (read off ``state.py``,
+``solvers/neighbor.py``, ``particles.py``, ``texels.py``, ``baker.py`` and ``bake.py``), and
+:func:`check_memory` compares the sums with what the device and the host have free, so a bake
+that cannot fit stops with a one-line message instead of running out of memory half way.
+
+The estimate is approximate: on the high side, within about 1.5 times the peak resident memory
+measured on the CPU (it assumes every texel is covered unless told the UV coverage). Small buffers
+(per fluid, per obstacle) and Warp's own memory (kernel modules, the CUDA context) are left out.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from flowtex.errors import FlowtexError
+from flowtex.scene import Scene
+
+# Per particle.
+
+PARTICLE_STATE_BYTES = 4 + 12 + 12 + 12 + 4
+"""State: particle_face int32, particle_bary, particle_x, particle_v (wp.vec3), particle_rho float32."""
+
+STATE_COPIES = 4
+"""The simulation's state and next_state, and on the CPU two snapshots in the frame pipeline."""
+
+PARTICLE_MODEL_BYTES = 4 + 12
+"""particle_fluid int32, and the baker's previous_x (wp.vec3)."""
+
+MAX_NEIGHBORS = 48
+"""Neighbour list capacity of SolverNeighbor (its ``max_neighbors`` default)."""
+
+NEIGHBOR_SOLVER_BYTES = 4 + 4 * MAX_NEIGHBORS + 12 + 4 + 12 + 16
+"""neighbor_count, neighbor_index (int32 each), particle_accel, particle_pressure, listed_x, and Warp's
+HashGrid: point ids and cell ids, doubled for its radix sort."""
+
+HASH_GRID_BYTES = 2 * 4 * 128**3
+"""Cell starts and ends of a hash grid at its largest (128 cells a side, surface.py)."""
+
+FIELD_SOLVER_BYTES = 12 + 4 + 16
+"""The field solver's per-particle scratch: acceleration, pressure and the UV position it splats from."""
+
+HOST_PARTICLE_BYTES = 64
+"""Host copies the simulation reads back each frame (speeds, densities, the on-surface check)."""
+
+SEED_CANDIDATES_PER_PARTICLE = 60
+"""Seeding samples about six candidates per particle over the area it searches (nine times the
+starting patch for "top" sources), at most SEED_CANDIDATE_LIMIT in all (particles.py)."""
+
+SEED_CANDIDATE_LIMIT = 20_000_000
+
+SEED_CANDIDATE_BYTES = 120
+"""Host bytes per candidate while seeding: its face, barycentrics and point, the corners gathered to
+make it, and the k-d tree of the Poisson-disk pass (about 100 measured)."""
+
+# Per texel: the image has T = resolution^2 texels, the UV islands cover K of them.
+
+TEXEL_MAP_BYTES = 4 + 12
+"""texel_face int32 and texel_bary wp.vec3 per image texel (texels.py), and covered, int32 per covered texel."""
+
+TEXEL_MAP_BUILD_BYTES = 4 + 8 + 8 + 8 + 8 + 4 + 1
+"""While the texel map is built, per image texel: texel_key int32 on the device; on the host the
+distance transform's float64 distances and int32 rows and columns, the int64 source map, the copied
+face ids and the coverage mask."""
+
+BAKER_TEXEL_BYTES = 12 + 12 + 4 + 4
+"""Per covered texel on the device: texel_x, texel_normal, texel_fraction, and the cell starts at most."""
+
+BAKER_HOST_BYTES = 8 + 8
+"""The baker's covered list per covered texel and its image source map per image texel, int64 (host)."""
+
+CELL_SORT_BYTES = 24 + 24 + 24 + 8 + 8 + 8
+"""While the texels are sorted into cells, per covered texel: the unsorted texel_x and texel_normal,
+their float64 copy, cell indices, linear cell and order (int64)."""
+
+FRAME_SCRATCH_BYTES = 48
+"""Per covered texel while a frame is baked: the fraction copied back, the active texels and their
+colours (host), plus 8 per fluid for the dye shares when there are several fluids."""
+
+MAP_TEXEL_BYTES = {
+    # (device bytes per covered texel, host bytes per covered texel, bytes per image texel per frame)
+    "color": (0, 4, 4),
+    "stain": (4, 16 + 4, 4),
+    "wetness": (4, 4, 1),
+    "mask": (0, 0, 1),
+    "flow": (12, 24 + 12, 3),
+    "composite": (0, 12 + 3 + 3, 3),
+}
+"""What each map adds: its per-texel accumulators and 8-bit buffers, and its image. stain and
+wetness share one trail accumulator (4 device bytes, counted once)."""
+
+FRAMES_IN_FLIGHT = 2
+"""Frames whose images may wait for the PNG writers at once."""
+
+# Per face and per field texel.
+
+FACE_BYTES = 128 + 400
+"""The surface's arrays on the device (normal, barycentric gradients, adjacency, Jacobian, metric,
+area, corners), and the mesh and surface on the host in float64."""
+
+FIELD_CHANNELS = 12
+"""float32 channels of the field solver's maps: density, the two pressure fields and the two
+viscosity fields with their vector components, and the map from field texels to faces."""
+
+DEVICE_BUFFERS = ("particle_state", "solver_scratch", "texel_map", "texel_map_build", "baker_texels",
+                  "cell_sort", "field_maps", "surface")
+"""The buffers on the compute device; the rest are on the host (the same memory on the CPU)."""
+
+CAUSES = {
+    "particle_state": "particles", "solver_scratch": "particles", "particle_host": "particles",
+    "seeding": "particles", "texel_map": "texels", "texel_map_build": "texels", "baker_texels": "texels",
+    "baker_host": "texels", "cell_sort": "texels", "frame_scratch": "texels", "images": "texels",
+    "field_maps": "field", "surface": "mesh",
+}
+"""Which input sets each buffer's size."""
+
+REMEDY = {
+    "particles": ("the particles", "lower --particles (particle_count)"),
+    "texels": ("the texel maps", "lower --resolution (resolution) or write fewer --maps"),
+    "field": ("the field maps", "lower --field-resolution (field_resolution)"),
+    "mesh": ("the mesh", "simplify the mesh"),
+}
+
+TRANSIENT = ("seeding", "texel_map_build", "cell_sort", "frame_scratch")
+"""Scratch of one phase each (seeding, texel map, sorting texels into cells, baking a frame), freed
+before the next: only the largest of them adds to the peak."""
+
+
+def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: float = 1.0) -> dict[str, int]:
+    """Bytes of each group of buffers alive at a bake's peak, approximately.
+
+    The peak holds every buffer that lives to the end of the bake plus the largest of the
+    phases' scratch (``TRANSIENT``); the others are left out of the result.
+
+    Args:
+        scene: The scene to bake (its particle count, resolution, maps, fluids and solver).
+        face_count: Triangles of the mesh.
+        covered_fraction: Fraction of the image the UV islands cover (see :func:`uv_covered_fraction`);
+            1, the default, gives an upper bound.
+
+    Returns:
+        Bytes per buffer group: ``particle_state``, ``solver_scratch``, ``particle_host``,
+        ``texel_map``, ``baker_texels``, ``baker_host``, ``images``, ``field_maps``, ``surface``,
+        and one of ``seeding``, ``texel_map_build``, ``cell_sort``, ``frame_scratch``.
+        ``DEVICE_BUFFERS`` names those on the compute device; the rest are on the host.
+    """
+    particles = int(scene.particle_count)
+    texels = int(scene.resolution) ** 2
+    covered = int(math.ceil(min(max(covered_fraction, 0.0), 1.0) * texels))
+    fluids = len(scene.fluids)
+    maps = set(scene.maps)
+    # dye shares per fluid, for the current frame and (with stain or wetness) along the trail
+    shares = fluids if fluids > 1 else 0
+    trail = "stain" in maps or "wetness" in maps
+    device_per_covered = BAKER_TEXEL_BYTES + 4 * shares * (1 + trail)
+    host_per_covered = BAKER_HOST_BYTES
+    image_bytes = 0
+    for name in maps:
+        device_bytes, host_bytes, image = MAP_TEXEL_BYTES[name]
+        if name == "wetness" and "stain" in maps:
+            device_bytes = 0
+        device_per_covered += device_bytes
+        host_per_covered += host_bytes
+        image_bytes += image * (fluids if name == "mask" else 1)
+    if scene.solver == "neighbor":
+        solver_scratch = particles * NEIGHBOR_SOLVER_BYTES + HASH_GRID_BYTES
+    else:
+        solver_scratch = particles * FIELD_SOLVER_BYTES
+    lasting = {
+        "particle_state": particles * (PARTICLE_STATE_BYTES * STATE_COPIES + PARTICLE_MODEL_BYTES),
+        "solver_scratch": solver_scratch,
+        "particle_host": particles * HOST_PARTICLE_BYTES,
+        "texel_map": texels * TEXEL_MAP_BYTES + 4 * covered,
+        "baker_texels": covered * device_per_covered,
+        "baker_host": covered * host_per_covered + 8 * texels,
+        "images": texels * image_bytes * FRAMES_IN_FLIGHT,
+        "field_maps": int(scene.field_resolution) ** 2 * FIELD_CHANNELS * 4 if scene.solver == "field" else 0,
+        "surface": int(face_count) * FACE_BYTES,
+    }
+    scratch = {
+        "seeding": min(SEED_CANDIDATES_PER_PARTICLE * particles, SEED_CANDIDATE_LIMIT) * SEED_CANDIDATE_BYTES,
+        "texel_map_build": texels * TEXEL_MAP_BUILD_BYTES,
+        "cell_sort": covered * CELL_SORT_BYTES,
+        "frame_scratch": covered * (FRAME_SCRATCH_BYTES + 8 * shares),
+    }
+    largest = max(scratch, key=scratch.get)
+    return {**lasting, largest: scratch[largest]}
+
+
+def uv_covered_fraction(face_uvs: np.ndarray) -> float:
+    """The fraction of [0, 1]^2 the UV triangles cover, at most 1 (overlaps count twice), shape (F, 3, 2)."""
+    uv = np.nan_to_num(np.clip(np.asarray(face_uvs, np.float64), 0.0, 1.0))
+    edge_u, edge_v = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    area = 0.5 * np.abs(edge_u[:, 0] * edge_v[:, 1] - edge_u[:, 1] * edge_v[:, 0]).sum()
+    # conservative rasterisation also covers the texels along every island border
+    return float(min(1.0, 1.1 * area + 0.02))
+
+
+def available_memory(device) -> int | None:
+    """Bytes free for new allocations on a Warp device; None where it cannot be told.
+
+    CUDA devices report their free memory through Warp. For the host this reads Linux's
+    MemAvailable (free memory plus caches it can drop), capped by a cgroup memory limit when
+    the process runs in one, and falls back to the free physical pages.
+    """
+    if getattr(device, "is_cuda", False):
+        return int(device.free_memory)
+    return host_available_memory()
+
+
+def host_available_memory() -> int | None:
+    """Bytes of host memory available to this process; None where it cannot be told."""
+    available = None
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                available = int(line.split()[1]) * 1024
+                break
+    except (OSError, ValueError, IndexError):
+        pass
+    if available is None:
+        try:
+            available = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (ValueError, OSError, AttributeError):
+            return None
+    limit = _cgroup_room()
+    return available if limit is None else min(available, limit)
+
+
+def _cgroup_room() -> int | None:
+    """What a cgroup v2 memory limit leaves of it, if this process runs under one."""
+    root = Path("/sys/fs/cgroup")
+    try:
+        limit = (root / "memory.max").read_text().strip()
+        if limit == "max":
+            return None
+        return max(0, int(limit) - int((root / "memory.current").read_text().strip()))
+    except (OSError, ValueError):
+        return None
+
+
+def check_memory(scene: Scene, face_count: int, device=None, *, covered_fraction: float = 1.0) -> dict[str, int]:
+    """Stops a bake that would not fit in memory, before it allocates anything large.
+
+    Args:
+        scene: The scene to bake.
+        face_count: Triangles of the mesh.
+        device: The Warp device (or its name) the bake runs on; CUDA when present by default.
+        covered_fraction: Fraction of the image the UV islands cover (see :func:`uv_covered_fraction`).
+
+    Returns:
+        The estimate, as :func:`estimate_bake_memory` gives it.
+
+    Raises:
+        FlowtexError: The device's or the host's share of the estimate exceeds what it has free,
+            naming the largest part and what to lower, e.g. ``resolution 32768 needs about 222 GiB
+            for the texel maps (222 GiB in all) but the cpu has 23 GiB free; lower --resolution ...``.
+    """
+    device = resolve_device(device)
+    estimate = estimate_bake_memory(scene, face_count, covered_fraction=covered_fraction)
+    if device.is_cpu:
+        pools = [(f"the {device.alias}", estimate, host_available_memory())]
+    else:
+        on_device = {k: v for k, v in estimate.items() if k in DEVICE_BUFFERS}
+        on_host = {k: v for k, v in estimate.items() if k not in DEVICE_BUFFERS}
+        pools = [(f"{device.alias} ({device.name})", on_device, available_memory(device)),
+                 ("the host", on_host, host_available_memory())]
+    for place, buffers, free in pools:
+        needed = sum(buffers.values())
+        if free is None or needed <= free:
+            continue
+        by_cause: dict[str, int] = {}
+        for name, size in buffers.items():
+            by_cause[CAUSES[name]] = by_cause.get(CAUSES[name], 0) + size
+        cause = max(by_cause, key=by_cause.get)
+        subject = {
+            "particles": f"{scene.particle_count} particles need",
+            "texels": f"resolution {scene.resolution} needs",
+            "field": f"field resolution {scene.field_resolution} needs",
+            "mesh": f"{face_count} faces need",
+        }[cause]
+        what, remedy = REMEDY[cause]
+        raise FlowtexError(
+            f"{subject} about {_gib(by_cause[cause])} for {what} ({_gib(needed)} in all) but {place} has "
+            f"{_gib(free)} free; {remedy}"
+        )
+    return estimate
+
+
+def resolve_device(device=None):
+    """The Warp device a bake runs on: ``device`` itself, the one it names, or CUDA when present.
+
+    Raises:
+        FlowtexError: ``device`` names no device of this machine (``--device gpu``, or ``cuda`` where
+            there is no CUDA driver), listing those there are.
+    """
+    import warp as wp
+
+    if device is not None and not isinstance(device, str):
+        return device
+    wp.init()
+    if device is None:
+        device = "cuda" if wp.is_cuda_available() else "cpu"
+    try:
+        return wp.get_device(device)
+    except (ValueError, RuntimeError):
+        names = ", ".join(d.alias for d in wp.get_devices())
+        raise FlowtexError(
+            f"unknown device '{device}'; this machine has {names}; pass one of them to --device"
+        ) from None
+
+
+def _gib(size: int) -> str:
+    gib = size / 2**30
+    return f"{gib:.0f} GiB" if gib >= 10 else (f"{gib:.1f} GiB" if gib >= 0.1 else f"{size / 2**20:.0f} MiB")
