@@ -87,3 +87,50 @@ def plane(size: float = 1.0, divisions: int = 32, *, upright: bool = True) -> Me
     faces = np.concatenate([np.stack([a, b, d], axis=1), np.stack([a, d, c], axis=1)])
     uv = np.stack([s, t], axis=1)
     return _mesh("plane", points, faces, uv[faces])
+
+
+def sph_letters_mask(size: int = 512, *, stroke: float = 0.045) -> "PIL.Image.Image":
+    """The letters "SPH" in white on black, a mask of obstacles in the UVs of :func:`plane` (the
+    paper's Figure 4), drawn with round strokes so the fluid slides off every corner.
+
+    The letters fill u in [0.12, 0.88] and v in [0.08, 0.44] of the square, the lower part, so
+    fluid poured over the upper half runs into them (row 0 of the image is v = 1). ``stroke`` is
+    the pen's width in UV units.
+    """
+    from PIL import Image, ImageDraw
+
+    image = Image.new("L", (size, size), 0)
+    draw = ImageDraw.Draw(image)
+    pen = max(1, round(stroke * size))
+
+    def px(u: float, v: float) -> tuple[float, float]:
+        return u * size, (1.0 - v) * size
+
+    def line(*uv: tuple[float, float]) -> None:
+        draw.line([px(u, v) for u, v in uv], fill=255, width=pen, joint="curve")
+        for u, v in (uv[0], uv[-1]):  # round caps
+            x, y = px(u, v)
+            draw.ellipse([x - pen / 2, y - pen / 2, x + pen / 2, y + pen / 2], fill=255)
+
+    def arc(u0: float, v0: float, u1: float, v1: float, start: float, end: float) -> None:
+        (x0, y1), (x1, y0) = px(u0, v0), px(u1, v1)
+        # Pillow lays a wide arc inside its box: grow the box by half the pen to centre it
+        grow = pen / 2.0
+        draw.arc([x0 - grow, y0 - grow, x1 + grow, y1 + grow], start, end, fill=255, width=pen)
+
+    bottom, top, middle = 0.08, 0.44, 0.26
+    half = (top - bottom) / 4.0
+    # S: two rings meeting at the middle, the upper open at the lower right, the lower at the
+    # upper left (angles run clockwise from 3 o'clock, as Pillow draws them)
+    arc(0.12, middle, 0.30, top, 90.0, 330.0)
+    arc(0.12, bottom, 0.30, middle, 270.0, 150.0 + 360.0)
+    # P: a stem and a bowl
+    line((0.40, bottom + 0.01), (0.40, top - 0.01))
+    line((0.40, top - 0.01), (0.47, top - 0.01))
+    line((0.40, middle + 0.01), (0.47, middle + 0.01))
+    arc(0.47 - half, middle + 0.01, 0.47 + half, top - 0.01, 270.0, 90.0)
+    # H: two stems and a bar
+    line((0.66, bottom + 0.01), (0.66, top - 0.01))
+    line((0.86, bottom + 0.01), (0.86, top - 0.01))
+    line((0.66, middle), (0.86, middle))
+    return image

@@ -1,0 +1,1244 @@
+"""The paper's solver: particles splat into field maps in parameter space and read them back.
+
+Moro et al. 2007, section 3. Instead of searching neighbours, every particle adds its kernel to
+the texels of a grid over a UV parameterisation (the "field maps"), and every particle then
+reads the fields at its own UV by bilinear interpolation. Read top to bottom, a step is the
+paper's recipe: density field, density; pressure fields, pressure force; viscosity fields,
+viscosity force; then the integration and surface walk every solver shares.
+
+What flowtex adds to make the fields equal the neighbour solver's pairwise sums in the limit of
+fine grids, on any mesh (docs/FIELD_SOLVER.md has the derivations and the measurements):
+
+- Parameterisation: the bake UVs, or an atlas of the solver's own when those stretch a kernel
+  into a needle. The grid covers its UV square plus a band; kernels work in texel coordinates,
+  texel (x, y) centred at the integer point (x, y), row 0 at the top as in the bake's images.
+- Kernel footprint: the ellipse du^T G du < h^2 about the particle's UV, G = J^T J of its face
+  (the paper's conformal ellipse is the case G diagonal). Inside it the kernels are evaluated at
+  the 3D distance to the surface point each texel shows (distance="surface", exact in the
+  limit), or at the paper's metric distance (distance="metric").
+- Charts: every texel knows its chart; a splat lands only on texels of its own chart whose face
+  looks its way, and a reader interpolates over the corners of its own chart.
+- Seams: a particle within h of a seam is also splatted into the chart across it (a "fold").
+- Self terms: the reader replaces its own interpolated splat by the exact self term.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from flowtex.mesh_io import unwrap_uvs
+from flowtex.particles import ParticleModel
+from flowtex.solvers.integrate import integrate_particles
+from flowtex.solvers.neighbor import FACING_COS, pressure_of
+from flowtex.sph import (
+    grad_w_spiky,
+    lap_w_viscosity,
+    poly6_constant,
+    spiky_gradient_constant,
+    viscosity_laplacian_constant,
+    w_poly6,
+)
+from flowtex.state import Control, State
+from flowtex.surface import Surface, _uv_jacobians, seam_edges
+from flowtex.texels import build_texel_map
+
+# Texels around each island that still belong to it (they carry the fields a particle at the
+# island's border interpolates from): two, so all four bilinear corners of a point on the border
+# are labelled.
+FIELD_PAD_TEXELS = 2
+# A texel takes a particle's splat only when the surface point it shows is this many h from the
+# particle in 3D: a loose bound (the metric distance already is < h) that only refuses texels of
+# another part of the surface which happen to lie near in UV.
+SPLAT_REACH = 2.0
+# Kernel radius cap [texels]: a face whose UVs are squeezed to nothing would otherwise splat over
+# the whole grid. Kernels wider than this are cut (and counted in the diagnostics).
+MAX_SPLAT_RADIUS_TEXELS = 256.0
+# A particle is folded into the chart across a seam only if its image there lies this many h
+# (in its own chart's metric) from where it already splats: the two sides of a seam inside one
+# chart (a sphere's meridian) are far apart, a seam whose sides coincide in UV needs no fold.
+FOLD_MIN_SEPARATION = 2.0
+# With distance="surface" the texels visited are those of the metric ellipse grown, per face, by
+# how much the metric shrinks over the faces within h of it (so the ellipse holds every texel whose
+# surface point is within h), times this margin, and at most FOOTPRINT_MAX.
+FOOTPRINT_MARGIN = 1.05
+FOOTPRINT_MAX = 4.0
+# Room for this many folds per particle at the start; the buffers grow when a step needs more.
+FOLDS_PER_PARTICLE = 2
+# parameterisation="auto" makes the solver's own atlas when the bake UVs stretch a kernel more
+# than this (ratio of its ellipse's axes) on the worst 1% of the surface: a squeezed UV triangle
+# turns the kernel into a needle no grid resolves (spot's UVs reach 700).
+MAX_BAKE_UV_STRETCH = 4.0
+# The density check (diagnostics) runs on the first step and then every this many steps, on a
+# fixed sample of particles.
+CHECK_INTERVAL = 64
+CHECK_SAMPLE = 256
+
+
+# --- static data: the grid over parameter space and the seams ---------------------------------
+
+
+@wp.struct
+class FieldGridArrays:
+    """The grid as kernels see it; see :class:`FieldGrid`."""
+
+    resolution: int
+    texel_island: wp.array2d(dtype=wp.int32)
+    texel_point: wp.array2d(dtype=wp.vec3)
+    texel_normal: wp.array2d(dtype=wp.vec3)
+    face_texel_uv: wp.array2d(dtype=wp.vec2)
+    face_jacobian: wp.array(dtype=Surface.mat32)
+    face_metric: wp.array(dtype=wp.mat22)
+    face_island: wp.array(dtype=wp.int32)
+    face_footprint: wp.array(dtype=float)
+
+
+@dataclass(frozen=True, eq=False)
+class FieldGrid:
+    """The grid of the field maps over a parameterisation (the bake UVs or the solver's own atlas),
+    and that parameterisation in the grid's units.
+
+    Attributes:
+        resolution: R, texels along each side of every field.
+        uv_origin: UV of the grid's lower-left corner, shape (2,), float64.
+        uv_size: Side of the grid in UV units (1 for UVs in [0, 1]^2, before the band).
+        arrays: Device arrays, a :class:`FieldGridArrays`:
+            texel_island: UV chart of each texel, shape (R, R), int32; -1 where no chart is
+            within FIELD_PAD_TEXELS. texel_point: the surface point each texel shows (its
+            chart's face, extended flat past the chart's border), shape (R, R), wp.vec3.
+            texel_normal: the normal of that face, shape (R, R), wp.vec3.
+            face_texel_uv: each face corner in texel coordinates, shape (F, 3), wp.vec2.
+            face_jacobian: J = dP/d(x, y) per face in texel coordinates, shape (F,), mat32
+            [mesh units per texel]. face_metric: G = J^T J, shape (F,), wp.mat22.
+            face_island: chart of each face, shape (F,), int32; -1 for faces without UV area.
+            face_footprint: radius, in h, of the metric ellipse of texels a splat from each face
+            visits, shape (F,), float32 (1 with the metric distance).
+        island_count: Number of UV charts.
+        host_face_island: ``face_island`` on the host, shape (F,), int64.
+        host_face_metric: ``face_metric`` on the host, shape (F, 2, 2), float64.
+        host_face_texel_uv: ``face_texel_uv`` on the host, shape (F, 3, 2), float64.
+        host_face_uvs: The parameterisation, UV per face corner, shape (F, 3, 2), float64.
+    """
+
+    resolution: int
+    uv_origin: np.ndarray
+    uv_size: float
+    arrays: FieldGridArrays
+    island_count: int
+    host_face_island: np.ndarray
+    host_face_metric: np.ndarray
+    host_face_texel_uv: np.ndarray
+    host_face_uvs: np.ndarray
+
+    @staticmethod
+    def build(surface: Surface, face_uvs: np.ndarray, resolution: int, h: float, *, surface_distance: bool) -> FieldGrid:
+        """The grid of side ``resolution`` over the parameterisation ``face_uvs`` (F, 3, 2) of
+        ``surface``, for kernels of radius ``h``; with ``surface_distance`` the footprints hold
+        the 3D ball of radius h."""
+        device = surface.device
+        uvs = np.asarray(face_uvs, dtype=np.float64)
+        corners = surface.host_points[surface.host_faces]
+        band = FIELD_PAD_TEXELS + 1
+        lower = np.minimum(uvs.reshape(-1, 2).min(axis=0), 0.0)
+        upper = np.maximum(uvs.reshape(-1, 2).max(axis=0), 1.0)
+        # the band is FIELD_PAD_TEXELS texels of the final grid on each side
+        uv_size = float((upper - lower).max()) * resolution / (resolution - 2 * band)
+        uv_origin = lower - band * uv_size / resolution
+        grid_uvs = (uvs - uv_origin) / uv_size  # [0, 1]^2 over the grid, v up
+        texel_uvs = np.stack([grid_uvs[..., 0] * resolution - 0.5, (1.0 - grid_uvs[..., 1]) * resolution - 0.5], axis=-1)
+        jacobian = _uv_jacobians(corners, texel_uvs)
+        metric = np.einsum("fki,fkj->fij", jacobian, jacobian)
+
+        live = np.abs(np.linalg.det(metric)) > 0.0
+        live &= np.any(surface.host_face_normal != 0.0, axis=1)
+        face_island, island_count = _uv_islands(surface, uvs, live)
+
+        texel_map = build_texel_map(grid_uvs, resolution, padding=FIELD_PAD_TEXELS, device=device)
+        source = texel_map.pad_source
+        texel_face = np.full(resolution * resolution, -1, dtype=np.int64)
+        texel_face[source >= 0] = texel_map.texel_face.numpy()[source[source >= 0]]
+        texel_island = np.where(texel_face >= 0, face_island[np.maximum(texel_face, 0)], -1)
+        texel_point = _texel_points(texel_face, texel_uvs, corners, resolution)
+        footprint = _footprints(surface, metric, face_island, h) if surface_distance else np.ones(len(metric))
+        arrays = FieldGridArrays()
+        arrays.resolution = resolution
+        arrays.texel_island = wp.array(texel_island.reshape(resolution, resolution), dtype=wp.int32, device=device)
+        arrays.texel_point = wp.array(texel_point.reshape(resolution, resolution, 3), dtype=wp.vec3, device=device)
+        texel_normal = np.zeros((resolution * resolution, 3))
+        texel_normal[texel_face >= 0] = surface.host_face_normal[texel_face[texel_face >= 0]]
+        arrays.texel_normal = wp.array(texel_normal.reshape(resolution, resolution, 3), dtype=wp.vec3, device=device)
+        arrays.face_texel_uv = wp.array(texel_uvs, dtype=wp.vec2, device=device)
+        arrays.face_jacobian = wp.array(jacobian, dtype=Surface.mat32, device=device)
+        arrays.face_metric = wp.array(metric, dtype=wp.mat22, device=device)
+        arrays.face_island = wp.array(face_island, dtype=wp.int32, device=device)
+        arrays.face_footprint = wp.array(footprint, dtype=float, device=device)
+        return FieldGrid(resolution=resolution, uv_origin=uv_origin, uv_size=uv_size, arrays=arrays,
+                         island_count=island_count, host_face_island=face_island, host_face_metric=metric,
+                         host_face_texel_uv=texel_uvs, host_face_uvs=uvs)
+
+    def kernel_axes_texels(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per face with UV area, the shortest and longest semi-axis of a kernel's ellipse
+        [texels]: h over the square roots of the largest and smallest eigenvalues of G."""
+        eigen = np.linalg.eigvalsh(self.host_face_metric[self.host_face_island >= 0])
+        return h / np.sqrt(eigen[:, 1]), h / np.sqrt(np.maximum(eigen[:, 0], 1e-300))
+
+
+def uv_stretch(surface: Surface, face_uvs: np.ndarray) -> float:
+    """How unevenly ``face_uvs`` stretch the surface: the ratio of the axes of a kernel's ellipse
+    (sqrt of the ratio of the eigenvalues of G), on the worst 1% of the area; inf when some
+    walkable face has no UV area."""
+    walkable = surface.walkable_faces
+    corners = surface.host_points[surface.host_faces[walkable]]
+    jacobian = _uv_jacobians(corners, np.asarray(face_uvs, dtype=np.float64)[walkable])
+    eigen = np.linalg.eigvalsh(np.einsum("fki,fkj->fij", jacobian, jacobian))
+    if len(eigen) == 0:
+        return 1.0
+    ratio = np.sqrt(eigen[:, 1] / np.maximum(eigen[:, 0], 1e-300))
+    order = np.argsort(ratio)
+    area = np.cumsum(surface.host_face_area[walkable][order])
+    return float(ratio[order][np.searchsorted(area, 0.99 * area[-1])])
+
+
+def _uv_islands(surface: Surface, face_uvs: np.ndarray, live: np.ndarray) -> tuple[np.ndarray, int]:
+    """Charts of ``face_uvs``: faces joined by edges that are not seams, shape (F,), int64; -1 off ``live``."""
+    faces = surface.host_faces
+    adjacent = surface.face_adjacent.numpy().astype(np.int64)
+    seams = seam_edges(faces, adjacent, face_uvs)
+    joined = adjacent.copy()
+    joined[seams[:, 0], seams[:, 1]] = -1
+    # each seam is listed once, from one of its faces: cut it from the other face too
+    back = np.argmax(adjacent[seams[:, 2]] == seams[:, 0][:, None], axis=1)
+    joined[seams[:, 2], back] = -1
+    rows, corners = np.nonzero(joined >= 0)
+    cols = joined[rows, corners]
+    keep = live[rows] & live[cols]
+    graph = coo_matrix((np.ones(int(keep.sum())), (rows[keep], cols[keep])), shape=(len(faces), len(faces)))
+    _, labels = connected_components(graph, directed=False)
+    island = np.full(len(faces), -1, dtype=np.int64)
+    _, island[live] = np.unique(labels[live], return_inverse=True)
+    return island, int(island.max() + 1) if live.any() else 0
+
+
+def _footprints(surface: Surface, metric: np.ndarray, face_island: np.ndarray, h: float) -> np.ndarray:
+    """Per face f, the radius in h of the metric ellipse about a point of f that holds every
+    point of its chart within h in 3D: 1/c with c^2 the smallest eigenvalue of G_f^-1 G_g over
+    the faces g of the chart within h of f (the UV distance per 3D distance grows by 1/c there)."""
+    faces = surface.host_faces
+    corners = surface.host_points[faces]
+    centroid = corners.mean(axis=1)
+    radius = np.linalg.norm(corners - centroid[:, None], axis=2).max(axis=1)
+    live = face_island >= 0
+    shrink = np.ones(len(faces))
+    pairs = cKDTree(centroid).query_pairs(h + 2.0 * radius.max(), output_type="ndarray")
+    if len(pairs):
+        f, g = pairs[:, 0], pairs[:, 1]
+        near = np.linalg.norm(centroid[f] - centroid[g], axis=1) < h + radius[f] + radius[g]
+        f, g = f[near], g[near]
+        same = live[f] & live[g] & (face_island[f] == face_island[g])
+        f, g = np.concatenate([f[same], g[same]]), np.concatenate([g[same], f[same]])
+        ratio = np.linalg.solve(metric[f], metric[g])  # G_f^-1 G_g, eigenvalues real and positive
+        half_trace = 0.5 * (ratio[:, 0, 0] + ratio[:, 1, 1])
+        det = np.linalg.det(ratio)
+        smallest = half_trace - np.sqrt(np.maximum(half_trace**2 - det, 0.0))
+        np.minimum.at(shrink, f, np.maximum(smallest, 0.0))
+    return np.minimum(FOOTPRINT_MARGIN / np.sqrt(np.maximum(shrink, FOOTPRINT_MARGIN**2 / FOOTPRINT_MAX**2)), FOOTPRINT_MAX)
+
+
+def _texel_points(texel_face: np.ndarray, texel_uvs: np.ndarray, corners: np.ndarray, resolution: int) -> np.ndarray:
+    """Surface point each labelled texel's centre shows, its face's plane extended past the face."""
+    points = np.zeros((len(texel_face), 3))
+    labelled = np.flatnonzero(texel_face >= 0)
+    face = texel_face[labelled]
+    centre = np.stack([labelled % resolution, labelled // resolution], axis=1).astype(np.float64)
+    a, b, c = texel_uvs[face, 0], texel_uvs[face, 1], texel_uvs[face, 2]
+
+    def cross(p, q):
+        return p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]
+
+    det = cross(b - a, c - a)
+    ok = np.abs(det) > 0.0
+    beta = np.where(ok, cross(centre - a, c - a) / np.where(ok, det, 1.0), 0.0)
+    gamma = np.where(ok, cross(b - a, centre - a) / np.where(ok, det, 1.0), 0.0)
+    bary = np.stack([1.0 - beta - gamma, beta, gamma], axis=1)
+    points[labelled] = np.einsum("nk,nkd->nd", bary, corners[face])
+    return points
+
+
+@wp.struct
+class SeamFoldArrays:
+    """The seams as the fold kernel sees them; see :class:`SeamFolds`."""
+
+    edge_face: wp.array2d(dtype=wp.int32)
+    edge_end: wp.array2d(dtype=wp.vec3)
+    edge_apex: wp.array2d(dtype=wp.vec3)
+    edge_uv: wp.array3d(dtype=wp.vec2)
+    face_start: wp.array(dtype=wp.int32)
+    face_edges: wp.array(dtype=wp.int32)
+
+
+@dataclass(frozen=True, eq=False)
+class SeamFolds:
+    """The seam edges of the grid's parameterisation, and for each face the seams a particle on it
+    may be near.
+
+    Attributes:
+        edge_count: S, seam edges.
+        arrays: Device arrays, a :class:`SeamFoldArrays`: edge_face, the two faces of each seam,
+            shape (S, 2), int32; edge_end, its two 3D end points, shape (S, 2), wp.vec3;
+            edge_apex, the corner of each of the two faces opposite the seam, shape (S, 2),
+            wp.vec3; edge_uv, the two end points in texel coordinates of each side's chart, shape
+            (S, 2, 2), wp.vec2 (side, end); face_start (F + 1,) and face_edges: per face, the seams within h of some
+            point of the face (CSR), int32.
+    """
+
+    edge_count: int
+    arrays: SeamFoldArrays
+
+    @staticmethod
+    def build(surface: Surface, grid: FieldGrid, h: float) -> SeamFolds:
+        faces = surface.host_faces
+        points = surface.host_points
+        seams = seam_edges(faces, surface.face_adjacent.numpy().astype(np.int64), grid.host_face_uvs)
+        face_a, corner, face_b = seams[:, 0], seams[:, 1], seams[:, 2]
+        end0 = faces[face_a, (corner + 1) % 3]
+        end1 = faces[face_a, (corner + 2) % 3]
+        apex_a = faces[face_a, corner]
+        on_edge = (faces[face_b] == end0[:, None]) | (faces[face_b] == end1[:, None])
+        apex_b = faces[face_b][~on_edge]
+        texel_uv = grid.host_face_texel_uv
+        corner_b0 = np.argmax(faces[face_b] == end0[:, None], axis=1)
+        corner_b1 = np.argmax(faces[face_b] == end1[:, None], axis=1)
+        edge_uv = np.stack([
+            np.stack([texel_uv[face_a, (corner + 1) % 3], texel_uv[face_a, (corner + 2) % 3]], axis=1),
+            np.stack([texel_uv[face_b, corner_b0], texel_uv[face_b, corner_b1]], axis=1),
+        ], axis=1)
+        # faces within h of an edge: centroid within h + face radius of the segment
+        centroid = points[faces].mean(axis=1)
+        face_radius = np.linalg.norm(points[faces] - centroid[:, None], axis=2).max(axis=1)
+        p0, p1 = points[end0], points[end1]
+        middle = 0.5 * (p0 + p1)
+        reach = 0.5 * np.linalg.norm(p1 - p0, axis=1) + h + face_radius.max()
+        tree = cKDTree(centroid)
+        lists: list[list[int]] = [[] for _ in range(len(faces))]
+        for e, near in enumerate(tree.query_ball_point(middle, reach)):
+            near = np.asarray(near, dtype=np.int64)
+            if len(near) == 0:
+                continue
+            gap = _segment_distance(centroid[near], p0[e], p1[e])
+            for f in near[gap < h + face_radius[near]]:
+                lists[f].append(e)
+        start = np.zeros(len(faces) + 1, dtype=np.int32)
+        start[1:] = np.cumsum([len(edges) for edges in lists])
+        flat = np.array([e for edges in lists for e in edges], dtype=np.int32)
+        device = surface.device
+        arrays = SeamFoldArrays()
+        arrays.edge_face = wp.array(np.stack([face_a, face_b], axis=1).astype(np.int32), dtype=wp.int32, device=device)
+        arrays.edge_end = wp.array(np.stack([p0, p1], axis=1), dtype=wp.vec3, device=device)
+        arrays.edge_apex = wp.array(np.stack([points[apex_a], points[apex_b]], axis=1), dtype=wp.vec3, device=device)
+        arrays.edge_uv = wp.array(edge_uv, dtype=wp.vec2, device=device)
+        arrays.face_start = wp.array(start, dtype=wp.int32, device=device)
+        arrays.face_edges = wp.array(flat if len(flat) else np.zeros(1, np.int32), dtype=wp.int32, device=device)
+        return SeamFolds(edge_count=len(seams), arrays=arrays)
+
+
+def _segment_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    d = b - a
+    t = np.clip((x - a) @ d / max(float(d @ d), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(x - (a + t[:, None] * d), axis=1)
+
+
+# --- per-step scratch: the list of splats -------------------------------------------------------
+
+
+@wp.struct
+class SplatList:
+    """Where each particle splats: entry i < N is particle i in its own chart (also where it reads);
+    entries N .. N + fold_count[0] are folds of particles into the chart across a seam.
+
+    particle: the particle of each entry, int32. uv: its position in texel coordinates, wp.vec2.
+    face: the face whose chart, metric and Jacobian apply (the particle's own face, or the face
+    across the seam), int32. direct_count: N. fold_count: folds this step, shape (1,), int32.
+    """
+
+    particle: wp.array(dtype=wp.int32)
+    uv: wp.array(dtype=wp.vec2)
+    face: wp.array(dtype=wp.int32)
+    direct_count: int
+    fold_count: wp.array(dtype=wp.int32)
+
+
+@wp.func
+def splat_count(splats: SplatList):
+    """Entries in use: every particle, and the folds that fitted."""
+    return splats.direct_count + wp.min(splats.fold_count[0], splats.particle.shape[0] - splats.direct_count)
+
+
+@wp.struct
+class KernelConstants:
+    """Smoothing length, the kernels' normalisation constants, the 3D reach of a splat, and how
+    distances are measured: ``surface_distance`` 0 is the paper's metric distance, 1 the 3D
+    distance to the surface point each texel shows."""
+
+    h: float
+    poly6: float
+    spiky_grad: float
+    visc_lap: float
+    reach: float
+    surface_distance: int
+
+
+# --- footprints: which texels a kernel ellipse covers -----------------------------------------
+
+
+@wp.func
+def footprint_distance(g: wp.mat22, dx: float, dy: float):
+    """Surface distance of a texel offset (dx, dy) from a kernel's centre, :math:`d = \\sqrt{\\Delta u^T G \\Delta u}`
+    with the metric :math:`G = J^T J` (paper eq. 13-14; eq. 14 is the conformal case, G diagonal)."""
+    return wp.sqrt(wp.max(g[0, 0] * dx * dx + 2.0 * g[0, 1] * dx * dy + g[1, 1] * dy * dy, 0.0))
+
+
+@wp.func
+def footprint_rows(p: wp.vec2, g: wp.mat22, h: float, resolution: int):
+    """First and last texel row the ellipse :math:`\\Delta u^T G \\Delta u < h^2` about p reaches:
+    its half-height is :math:`h \\sqrt{(G^{-1})_{yy}} = h \\sqrt{G_{xx} / \\det G}`."""
+    det = g[0, 0] * g[1, 1] - g[0, 1] * g[1, 0]
+    half = wp.min(h * wp.sqrt(g[0, 0] / det), MAX_SPLAT_RADIUS_TEXELS)
+    return wp.vec2i(wp.max(int(wp.ceil(p[1] - half)), 0), wp.min(int(wp.floor(p[1] + half)), resolution - 1))
+
+
+@wp.func
+def footprint_row_span(p: wp.vec2, g: wp.mat22, h: float, y: int, resolution: int):
+    """First and last texel of row y inside the ellipse: the roots in dx of
+    :math:`G_{xx} dx^2 + 2 G_{xy} dx\\,dy + G_{yy} dy^2 = h^2`; empty (first > last) when it misses the row."""
+    dy = float(y) - p[1]
+    centre = p[0] - g[0, 1] * dy / g[0, 0]
+    width2 = (h * h - dy * dy * (g[1, 1] - g[0, 1] * g[0, 1] / g[0, 0])) / g[0, 0]
+    if width2 < 0.0:
+        return wp.vec2i(1, 0)
+    half = wp.min(wp.sqrt(width2), MAX_SPLAT_RADIUS_TEXELS)
+    first = wp.max(wp.max(int(wp.ceil(centre - half)), int(wp.ceil(p[0] - MAX_SPLAT_RADIUS_TEXELS))), 0)
+    last = wp.min(wp.min(int(wp.floor(centre + half)), int(wp.floor(p[0] + MAX_SPLAT_RADIUS_TEXELS))), resolution - 1)
+    return wp.vec2i(first, last)
+
+
+@wp.func
+def splat_offset(grid: FieldGridArrays, face: int, dx: float, dy: float):
+    """3D offset :math:`J \\Delta u` of a texel from the kernel's centre, in the splat face's plane."""
+    return grid.face_jacobian[face] * wp.vec2(dx, dy)
+
+
+@wp.func
+def splat_distance(grid: FieldGridArrays, island: int, g: wp.mat22, x: int, y: int, dx: float, dy: float,
+                   particle_x: wp.vec3, particle_n: wp.vec3, k: KernelConstants):
+    """Distance at which a splat reaches texel (x, y) at offset (dx, dy) from its centre, or h
+    where it does not reach it. Texels of another chart take nothing, nor texels whose face looks
+    the other way (the far side of a thin wall, the neighbour solver's rule). With the paper's
+    metric distance :math:`d = \\sqrt{\\Delta u^T G \\Delta u}` the texel's surface point must
+    also lie within ``reach`` of the particle (a part of the surface that only lies near in UV
+    takes nothing); with the surface distance d is the 3D distance to that point."""
+    if grid.texel_island[y, x] != island or wp.dot(grid.texel_normal[y, x], particle_n) < FACING_COS:
+        return k.h
+    offset = grid.texel_point[y, x] - particle_x
+    if k.surface_distance != 0:
+        return wp.length(offset)
+    if wp.length(offset) >= k.reach:
+        return k.h
+    return footprint_distance(g, dx, dy)
+
+
+@wp.func
+def kernel_offset(grid: FieldGridArrays, face: int, x: int, y: int, dx: float, dy: float, particle_x: wp.vec3,
+                  k: KernelConstants):
+    """3D offset of texel (x, y) from the particle that the spiky gradient points along:
+    :math:`J \\Delta u` with the metric distance, the offset to the texel's surface point otherwise."""
+    if k.surface_distance != 0:
+        return grid.texel_point[y, x] - particle_x
+    return splat_offset(grid, face, dx, dy)
+
+
+# --- reading: bilinear interpolation over the reader's own chart -------------------------------
+
+
+@wp.func
+def corner_texel(p: wp.vec2, k: int):
+    """Texel of bilinear corner k (0..3) around p."""
+    return wp.vec2i(int(wp.floor(p[0])) + k % 2, int(wp.floor(p[1])) + k / 2)
+
+
+@wp.func
+def corner_weight(grid: FieldGridArrays, p: wp.vec2, k: int, island: int):
+    """Bilinear weight of corner k at p, zero where the corner is off the grid or in another chart."""
+    c = corner_texel(p, k)
+    r = grid.resolution
+    if c[0] < 0 or c[1] < 0 or c[0] >= r or c[1] >= r:
+        return 0.0
+    if grid.texel_island[c[1], c[0]] != island:
+        return 0.0
+    fx = p[0] - wp.floor(p[0])
+    fy = p[1] - wp.floor(p[1])
+    wx = 1.0 - fx
+    if k % 2 == 1:
+        wx = fx
+    wy = 1.0 - fy
+    if k / 2 == 1:
+        wy = fy
+    return wx * wy
+
+
+@wp.func
+def own_splat_distance(grid: FieldGridArrays, p: wp.vec2, face: int, c: wp.vec2i, particle_x: wp.vec3, particle_n: wp.vec3,
+                       k: KernelConstants):
+    """Distance at which the reader's own splat reached corner texel c, or h where it did not."""
+    g = grid.face_metric[face]
+    dx = float(c[0]) - p[0]
+    dy = float(c[1]) - p[1]
+    if footprint_distance(g, dx, dy) >= grid.face_footprint[face] * k.h:
+        return k.h
+    return splat_distance(grid, grid.face_island[face], g, c[0], c[1], dx, dy, particle_x, particle_n, k)
+
+
+# --- the passes ----------------------------------------------------------------------------------
+
+
+@wp.struct
+class Fold:
+    """A particle's image in the chart across a seam: the face there (-1: none), its position in
+    texel coordinates, and the particle's 3D distance to the seam edge."""
+
+    face: int
+    uv: wp.vec2
+    distance: float
+
+
+@wp.func
+def seam_closest(seams: SeamFoldArrays, edge: int, x: wp.vec3):
+    """Where on seam edge ``edge`` the point nearest x lies, as a fraction of the way from its first end."""
+    a = seams.edge_end[edge, 0]
+    d = seams.edge_end[edge, 1] - a
+    return wp.clamp(wp.dot(x - a, d) / wp.dot(d, d), 0.0, 1.0)
+
+
+@wp.func
+def unfold_across_edge(x: wp.vec3, a: wp.vec3, b: wp.vec3, apex: wp.vec3):
+    """x turned about the line ab into the plane of the face with corner ``apex``, on the side of
+    ab away from it: its distances along and from the edge are kept (the faces unfolded flat)."""
+    e = wp.normalize(b - a)
+    d = x - a
+    along = wp.dot(d, e)
+    away = wp.length(d - along * e)
+    c = apex - a
+    inward = wp.normalize(c - wp.dot(c, e) * e)
+    return a + along * e - away * inward
+
+
+@wp.func
+def fold_across_edge(grid: FieldGridArrays, seams: SeamFoldArrays, edge: int, island: int, x: wp.vec3, p: wp.vec2,
+                     g_own: wp.mat22, h: float):
+    """The image across seam ``edge`` of a particle of chart ``island`` at x (texel position p).
+
+    The particle is folded from the side it lies on into the other side's chart: unfolded about
+    the edge into the far face's plane, its offset from the nearest point of the edge is mapped
+    by that face's :math:`J^+ = G^{-1} J^T` and added to that point's UV there. (Extending the face's
+    UV map from its own corner instead would carry its distortion over the whole distance.)
+
+    The side it lies on: the one whose chart is its own; where neither is (a seam between two
+    other charts, near a corner where three meet), the side its 3D position is on. When both
+    sides belong to its chart (a seam inside one chart, like a sphere's meridian), it goes to
+    the side where its image lands far (FOLD_MIN_SEPARATION h) from p; the image on its own side
+    is its mirror next to itself."""
+    fold = Fold()
+    fold.face = -1
+    a = seams.edge_end[edge, 0]
+    b = seams.edge_end[edge, 1]
+    t = seam_closest(seams, edge, x)
+    anchor = a + t * (b - a)
+    fold.distance = wp.length(x - anchor)
+    if fold.distance >= h:
+        return fold
+    island_a = grid.face_island[seams.edge_face[edge, 0]]
+    island_b = grid.face_island[seams.edge_face[edge, 1]]
+    if island_a < 0 or island_b < 0:
+        return fold
+    first = int(0)
+    last = int(1)
+    if island_a != island and island_b != island:
+        # fold only into the side away from the particle
+        e = wp.normalize(b - a)
+        towards_a = seams.edge_apex[edge, 0] - a
+        towards_b = seams.edge_apex[edge, 1] - a
+        towards_a = wp.normalize(towards_a - wp.dot(towards_a, e) * e)
+        towards_b = wp.normalize(towards_b - wp.dot(towards_b, e) * e)
+        if wp.dot(x - anchor, towards_a) >= wp.dot(x - anchor, towards_b):
+            first = 1
+        else:
+            last = 0
+    for side in range(first, last + 1):
+        face = seams.edge_face[edge, side]
+        target = grid.face_island[face]
+        source = grid.face_island[seams.edge_face[edge, 1 - side]]
+        if source == island or (island_a != island and island_b != island):
+            offset = unfold_across_edge(x, a, b, seams.edge_apex[edge, side]) - anchor
+            j = grid.face_jacobian[face]
+            anchor_uv = (1.0 - t) * seams.edge_uv[edge, side, 0] + t * seams.edge_uv[edge, side, 1]
+            uv = anchor_uv + wp.inverse(grid.face_metric[face]) * (wp.transpose(j) * offset)
+            gap = uv - p
+            if target != island or footprint_distance(g_own, gap[0], gap[1]) > FOLD_MIN_SEPARATION * h:
+                fold.face = face
+                fold.uv = uv
+                return fold
+    return fold
+
+
+@wp.kernel
+def fold_across_seams(
+    grid: FieldGridArrays,
+    seams: SeamFoldArrays,
+    particle_x: wp.array(dtype=wp.vec3),
+    h: float,
+    splats: SplatList,
+):
+    """Folds each particle within h of a seam into the chart across it (the fold of the border
+    band into the neighbour chart, issue 3): one fold per chart, about the nearest seam edge."""
+    i = wp.tid()
+    face = splats.face[i]
+    island = grid.face_island[face]
+    first = seams.face_start[face]
+    last = seams.face_start[face + 1]
+    if island < 0 or first == last:
+        return
+    x = particle_x[i]
+    p = splats.uv[i]
+    g_own = grid.face_metric[face]
+    for e in range(first, last):
+        edge = seams.face_edges[e]
+        fold = fold_across_edge(grid, seams, edge, island, x, p, g_own, h)
+        if fold.face < 0:
+            continue
+        target = grid.face_island[fold.face]
+        nearest = bool(True)
+        for e2 in range(first, last):
+            other = seams.face_edges[e2]
+            if other != edge and nearest:
+                rival = fold_across_edge(grid, seams, other, island, x, p, g_own, h)
+                if rival.face >= 0 and grid.face_island[rival.face] == target:
+                    if rival.distance < fold.distance or (rival.distance == fold.distance and other < edge):
+                        nearest = False
+        if nearest:
+            # folds past the buffer's end are counted but not kept; the solver then grows it
+            slot = wp.atomic_add(splats.fold_count, 0, 1)
+            if slot < splats.particle.shape[0] - splats.direct_count:
+                s = splats.direct_count + slot
+                splats.particle[s] = i
+                splats.face[s] = fold.face
+                splats.uv[s] = fold.uv
+
+
+@wp.kernel
+def locate_particles(
+    faces_uv: wp.array2d(dtype=wp.vec2),
+    particle_face: wp.array(dtype=wp.int32),
+    particle_bary: wp.array(dtype=wp.vec3),
+    splats: SplatList,
+):
+    """Each particle's own splat: its UV :math:`u_i = \\sum_k \\lambda_k u_{f,k}` in texel coordinates."""
+    i = wp.tid()
+    face = particle_face[i]
+    lam = particle_bary[i]
+    splats.particle[i] = i
+    splats.face[i] = face
+    splats.uv[i] = lam[0] * faces_uv[face, 0] + lam[1] * faces_uv[face, 1] + lam[2] * faces_uv[face, 2]
+
+
+@wp.kernel
+def splat_density_field(
+    grid: FieldGridArrays,
+    splats: SplatList,
+    particle_x: wp.array(dtype=wp.vec3),
+    particle_face: wp.array(dtype=wp.int32),
+    face_normal: wp.array(dtype=wp.vec3),
+    particle_fluid: wp.array(dtype=wp.int32),
+    fluid_mass: wp.array(dtype=float),
+    k: KernelConstants,
+    field_density: wp.array2d(dtype=float),
+):
+    """Density field :math:`D(u) = \\sum_j m_j W_{poly6}(\\|J(u_j)(u - u_j)\\|, h)` (paper section 3.2, eq. 10)."""
+    s = wp.tid()
+    if s >= splat_count(splats):
+        return
+    j = splats.particle[s]
+    face = splats.face[s]
+    island = grid.face_island[face]
+    if island < 0:
+        return
+    p = splats.uv[s]
+    g = grid.face_metric[face]
+    x_j = particle_x[j]
+    n_j = face_normal[particle_face[j]]
+    m = fluid_mass[particle_fluid[j]]
+    rows = footprint_rows(p, g, grid.face_footprint[face] * k.h, grid.resolution)
+    for y in range(rows[0], rows[1] + 1):
+        span = footprint_row_span(p, g, grid.face_footprint[face] * k.h, y, grid.resolution)
+        for x in range(span[0], span[1] + 1):
+            d = splat_distance(grid, island, g, x, y, float(x) - p[0], float(y) - p[1], x_j, n_j, k)
+            if d < k.h:
+                wp.atomic_add(field_density, y, x, m * w_poly6(d, k.h, k.poly6))
+
+
+@wp.kernel
+def gather_density_field(
+    grid: FieldGridArrays,
+    splats: SplatList,
+    particle_x: wp.array(dtype=wp.vec3),
+    particle_face: wp.array(dtype=wp.int32),
+    face_normal: wp.array(dtype=wp.vec3),
+    particle_fluid: wp.array(dtype=wp.int32),
+    fluid_mass: wp.array(dtype=float),
+    fluid_stiffness: wp.array(dtype=float),
+    fluid_rest_density: wp.array(dtype=float),
+    k: KernelConstants,
+    field_density: wp.array2d(dtype=float),
+    particle_rho: wp.array(dtype=float),
+    particle_pressure: wp.array(dtype=float),
+):
+    """Density :math:`\\rho_i = D(u_i)` read bilinearly, its own splat replaced by the exact
+    :math:`m_i W_{poly6}(0)` (paper section 3.2), and the pressure :math:`p_i = k(\\rho_i - \\rho_0)`."""
+    i = wp.tid()
+    face = splats.face[i]
+    island = grid.face_island[face]
+    fluid = particle_fluid[i]
+    m = fluid_mass[fluid]
+    rho = m * w_poly6(0.0, k.h, k.poly6)
+    if island >= 0:
+        p = splats.uv[i]
+        x_i = particle_x[i]
+        n_i = face_normal[particle_face[i]]
+        total = float(0.0)
+        weight = float(0.0)
+        for c in range(4):
+            w = corner_weight(grid, p, c, island)
+            if w > 0.0:
+                t = corner_texel(p, c)
+                own = m * w_poly6(own_splat_distance(grid, p, face, t, x_i, n_i, k), k.h, k.poly6)
+                total += w * (field_density[t[1], t[0]] - own)
+                weight += w
+        if weight > 0.0:
+            rho += wp.max(total / weight, 0.0)
+    particle_rho[i] = rho
+    particle_pressure[i] = pressure_of(rho, fluid, fluid_stiffness, fluid_rest_density)
+
+
+@wp.kernel
+def splat_pressure_fields(
+    grid: FieldGridArrays,
+    splats: SplatList,
+    particle_x: wp.array(dtype=wp.vec3),
+    particle_face: wp.array(dtype=wp.int32),
+    face_normal: wp.array(dtype=wp.vec3),
+    particle_fluid: wp.array(dtype=wp.int32),
+    particle_rho: wp.array(dtype=float),
+    particle_pressure: wp.array(dtype=float),
+    fluid_mass: wp.array(dtype=float),
+    k: KernelConstants,
+    field_pressure0: wp.array2d(dtype=wp.vec3),
+    field_pressure1: wp.array2d(dtype=wp.vec3),
+):
+    """Pressure fields (paper eq. 16-17, corrected: both carry the spiky gradient)
+    :math:`I^{p0}(u) = \\sum_j \\frac{m_j p_j}{2 \\rho_j} \\nabla W_{spiky}`,
+    :math:`I^{p1}(u) = \\sum_j \\frac{m_j}{2 \\rho_j} \\nabla W_{spiky}`, the gradient taken at u,
+    :math:`\\nabla W = W'(d)/d \\; J (u - u_j)`, as a 3D vector."""
+    s = wp.tid()
+    if s >= splat_count(splats):
+        return
+    j = splats.particle[s]
+    face = splats.face[s]
+    island = grid.face_island[face]
+    if island < 0:
+        return
+    p = splats.uv[s]
+    g = grid.face_metric[face]
+    x_j = particle_x[j]
+    n_j = face_normal[particle_face[j]]
+    half_volume = 0.5 * fluid_mass[particle_fluid[j]] / particle_rho[j]
+    pressure = particle_pressure[j]
+    rows = footprint_rows(p, g, grid.face_footprint[face] * k.h, grid.resolution)
+    for y in range(rows[0], rows[1] + 1):
+        span = footprint_row_span(p, g, grid.face_footprint[face] * k.h, y, grid.resolution)
+        for x in range(span[0], span[1] + 1):
+            dx = float(x) - p[0]
+            dy = float(y) - p[1]
+            d = splat_distance(grid, island, g, x, y, dx, dy, x_j, n_j, k)
+            if d < k.h:
+                grad = half_volume * grad_w_spiky(kernel_offset(grid, face, x, y, dx, dy, x_j, k), d, k.h, k.spiky_grad)
+                wp.atomic_add(field_pressure0, y, x, pressure * grad)
+                wp.atomic_add(field_pressure1, y, x, grad)
+
+
+@wp.kernel
+def gather_pressure_fields(
+    grid: FieldGridArrays,
+    splats: SplatList,
+    particle_x: wp.array(dtype=wp.vec3),
+    particle_face: wp.array(dtype=wp.int32),
+    particle_fluid: wp.array(dtype=wp.int32),
+    particle_rho: wp.array(dtype=float),
+    particle_pressure: wp.array(dtype=float),
+    face_normal: wp.array(dtype=wp.vec3),
+    fluid_mass: wp.array(dtype=float),
+    k: KernelConstants,
+    field_pressure0: wp.array2d(dtype=wp.vec3),
+    field_pressure1: wp.array2d(dtype=wp.vec3),
+    particle_accel: wp.array(dtype=wp.vec3),
+):
+    """Pressure acceleration (paper eq. 15, corrected sign)
+    :math:`a^p_i = -\\frac{1}{\\rho_i} (I^{p0}(u_i) + p_i I^{p1}(u_i))`, which equals
+    :math:`-\\sum_j m_j \\frac{p_i + p_j}{2 \\rho_i \\rho_j} \\nabla W_{spiky}`, the pairwise sum; the reader's own
+    splat is taken out of both fields, and the result laid into its tangent plane."""
+    i = wp.tid()
+    face = splats.face[i]
+    island = grid.face_island[face]
+    accel = wp.vec3(0.0)
+    if island >= 0:
+        p = splats.uv[i]
+        x_i = particle_x[i]
+        n_i = face_normal[particle_face[i]]
+        rho = particle_rho[i]
+        pressure = particle_pressure[i]
+        half_volume = 0.5 * fluid_mass[particle_fluid[i]] / rho
+        field0 = wp.vec3(0.0)
+        field1 = wp.vec3(0.0)
+        weight = float(0.0)
+        for c in range(4):
+            w = corner_weight(grid, p, c, island)
+            if w > 0.0:
+                t = corner_texel(p, c)
+                dx = float(t[0]) - p[0]
+                dy = float(t[1]) - p[1]
+                d = own_splat_distance(grid, p, face, t, x_i, n_i, k)
+                own = half_volume * grad_w_spiky(kernel_offset(grid, face, t[0], t[1], dx, dy, x_i, k), d, k.h, k.spiky_grad)
+                field0 += w * (field_pressure0[t[1], t[0]] - pressure * own)
+                field1 += w * (field_pressure1[t[1], t[0]] - own)
+                weight += w
+        if weight > 0.0:
+            accel = -(field0 + pressure * field1) / (weight * rho)
+    n = face_normal[particle_face[i]]
+    particle_accel[i] = accel - wp.dot(accel, n) * n
+
+
+@wp.kernel
+def splat_viscosity_fields(
+    grid: FieldGridArrays,
+    splats: SplatList,
+    particle_x: wp.array(dtype=wp.vec3),
+    particle_face: wp.array(dtype=wp.int32),
+    face_normal: wp.array(dtype=wp.vec3),
+    particle_v: wp.array(dtype=wp.vec3),
+    particle_fluid: wp.array(dtype=wp.int32),
+    particle_rho: wp.array(dtype=float),
+    fluid_mass: wp.array(dtype=float),
+    fluid_viscosity: wp.array(dtype=float),
+    mixed: int,
+    k: KernelConstants,
+    field_viscosity0: wp.array2d(dtype=wp.vec3),
+    field_viscosity1: wp.array2d(dtype=float),
+    field_viscosity_nu0: wp.array2d(dtype=wp.vec3),
+    field_viscosity_nu1: wp.array2d(dtype=float),
+):
+    """Viscosity fields (paper eq. 19-20, corrected: both carry the Laplacian)
+    :math:`I^{v0}(u) = \\sum_j \\frac{m_j v_j}{\\rho_j} \\nabla^2 W_{vis}`,
+    :math:`I^{v1}(u) = \\sum_j \\frac{m_j}{\\rho_j} \\nabla^2 W_{vis}`; with fluids of different
+    viscosity also the same two weighted by each splatter's :math:`\\nu_j`."""
+    s = wp.tid()
+    if s >= splat_count(splats):
+        return
+    j = splats.particle[s]
+    face = splats.face[s]
+    island = grid.face_island[face]
+    if island < 0:
+        return
+    p = splats.uv[s]
+    g = grid.face_metric[face]
+    x_j = particle_x[j]
+    n_j = face_normal[particle_face[j]]
+    v_j = particle_v[j]
+    fluid = particle_fluid[j]
+    volume = fluid_mass[fluid] / particle_rho[j]
+    nu = fluid_viscosity[fluid]
+    rows = footprint_rows(p, g, grid.face_footprint[face] * k.h, grid.resolution)
+    for y in range(rows[0], rows[1] + 1):
+        span = footprint_row_span(p, g, grid.face_footprint[face] * k.h, y, grid.resolution)
+        for x in range(span[0], span[1] + 1):
+            d = splat_distance(grid, island, g, x, y, float(x) - p[0], float(y) - p[1], x_j, n_j, k)
+            if d < k.h:
+                lap = volume * lap_w_viscosity(d, k.h, k.visc_lap)
+                wp.atomic_add(field_viscosity0, y, x, lap * v_j)
+                wp.atomic_add(field_viscosity1, y, x, lap)
+                if mixed != 0:
+                    wp.atomic_add(field_viscosity_nu0, y, x, (nu * lap) * v_j)
+                    wp.atomic_add(field_viscosity_nu1, y, x, nu * lap)
+
+
+@wp.kernel
+def gather_viscosity_fields(
+    grid: FieldGridArrays,
+    splats: SplatList,
+    particle_v: wp.array(dtype=wp.vec3),
+    particle_face: wp.array(dtype=wp.int32),
+    particle_fluid: wp.array(dtype=wp.int32),
+    face_normal: wp.array(dtype=wp.vec3),
+    fluid_viscosity: wp.array(dtype=float),
+    mixed: int,
+    field_viscosity0: wp.array2d(dtype=wp.vec3),
+    field_viscosity1: wp.array2d(dtype=float),
+    field_viscosity_nu0: wp.array2d(dtype=wp.vec3),
+    field_viscosity_nu1: wp.array2d(dtype=float),
+    particle_accel: wp.array(dtype=wp.vec3),
+):
+    """Viscous acceleration (paper eq. 18) :math:`a^v_i = \\nu (I^{v0}(u_i) - v_i I^{v1}(u_i))`, which
+    equals the pairwise :math:`\\nu \\sum_j m_j (v_j - v_i)/\\rho_j \\nabla^2 W_{vis}`; with mixed
+    fluids the pair's mean viscosity splits into
+    :math:`\\tfrac12 \\nu_i (I^{v0} - v_i I^{v1}) + \\tfrac12 (I^{v0}_\\nu - v_i I^{v1}_\\nu)`.
+    The reader's own splat cancels between the two terms exactly."""
+    i = wp.tid()
+    face = splats.face[i]
+    island = grid.face_island[face]
+    if island < 0:
+        return
+    p = splats.uv[i]
+    n = face_normal[particle_face[i]]
+    v = particle_v[i]
+    nu = fluid_viscosity[particle_fluid[i]]
+    field0 = wp.vec3(0.0)
+    field1 = float(0.0)
+    field_nu0 = wp.vec3(0.0)
+    field_nu1 = float(0.0)
+    weight = float(0.0)
+    for c in range(4):
+        w = corner_weight(grid, p, c, island)
+        if w > 0.0:
+            t = corner_texel(p, c)
+            field0 += w * field_viscosity0[t[1], t[0]]
+            field1 += w * field_viscosity1[t[1], t[0]]
+            if mixed != 0:
+                field_nu0 += w * field_viscosity_nu0[t[1], t[0]]
+                field_nu1 += w * field_viscosity_nu1[t[1], t[0]]
+            weight += w
+    if weight == 0.0:
+        return
+    # neighbours' velocities are laid into this particle's plane, as the pairwise solver does
+    field0 = field0 - wp.dot(field0, n) * n
+    accel = nu * (field0 - field1 * v)
+    if mixed != 0:
+        field_nu0 = field_nu0 - wp.dot(field_nu0, n) * n
+        accel = 0.5 * accel + 0.5 * (field_nu0 - field_nu1 * v)
+    particle_accel[i] = particle_accel[i] + accel / weight
+
+
+@wp.kernel
+def eval_sample_pairwise_density(
+    grid: wp.uint64,
+    sample: wp.array(dtype=wp.int32),
+    particle_x: wp.array(dtype=wp.vec3),
+    particle_face: wp.array(dtype=wp.int32),
+    particle_fluid: wp.array(dtype=wp.int32),
+    face_normal: wp.array(dtype=wp.vec3),
+    fluid_mass: wp.array(dtype=float),
+    h: float,
+    poly6: float,
+    sample_rho: wp.array(dtype=float),
+):
+    """Exact pairwise density :math:`\\sum_j m_j W_{poly6}(|x_i - x_j|)` of the sampled
+    particles, with the neighbour solver's facing rule: the reference of the density check."""
+    k = wp.tid()
+    i = sample[k]
+    x = particle_x[i]
+    n = face_normal[particle_face[i]]
+    rho = fluid_mass[particle_fluid[i]] * w_poly6(0.0, h, poly6)
+    for j in wp.hash_grid_query(grid, x, h):
+        if j != i and wp.dot(n, face_normal[particle_face[j]]) >= FACING_COS:
+            rho += fluid_mass[particle_fluid[j]] * w_poly6(wp.length(x - particle_x[j]), h, poly6)
+    sample_rho[k] = rho
+
+
+class SolverField:
+    """Surface SPH with the paper's field maps (section 3) instead of a neighbour search.
+
+    Every step: locate each particle in parameter space (and fold those near a seam into the
+    chart across it), splat the density field and read the density, splat the two pressure
+    fields and read the pressure force, splat the viscosity fields and read the viscous force
+    (viscous scenes only), then integrate exactly as the neighbour solver does.
+
+    Args:
+        surface: The static surface.
+        particles: Per-particle and per-fluid constants.
+        resolution: Side of every field map [texels]. The cost of a splat grows with the square
+            of the kernel's radius in texels (``diagnostics()["field_kernel_texels"]``); below
+            about three texels the fields do not resolve the force between close particles and
+            the fluid clumps or runs away.
+        distance: "surface": kernels take the 3D distance from the particle to the surface
+            point of each texel of its metric ellipse, which converges to the pairwise sums;
+            "metric": the paper's distance sqrt(du^T G du) with G of the particle's face, exact
+            where the UV map is affine over a kernel and off by the change of J over h elsewhere.
+        parameterisation: "bake": the bake UVs; "atlas": an xatlas atlas of the solver's own;
+            "auto": the bake UVs unless they stretch kernels more than MAX_BAKE_UV_STRETCH.
+        fold_seams: Fold particles near a seam into the chart across it. Off, fluid on one side
+            of a seam does not feel the other (kept for measuring what the fold does).
+        check_interval: Steps between two density checks against exact pairwise sums (0: never).
+        check_sample: Particles in each density check.
+    """
+
+    def __init__(self, surface: Surface, particles: ParticleModel, *, resolution: int = 256, distance: str = "surface",
+                 parameterisation: str = "auto", fold_seams: bool = True, check_interval: int = CHECK_INTERVAL,
+                 check_sample: int = CHECK_SAMPLE):
+        if resolution < 8:
+            raise ValueError(f"field resolution must be at least 8 texels, got {resolution}")
+        if distance not in ("metric", "surface"):
+            raise ValueError(f"distance must be 'metric' or 'surface', got {distance!r}")
+        if parameterisation not in ("auto", "bake", "atlas"):
+            raise ValueError(f"parameterisation must be 'auto', 'bake' or 'atlas', got {parameterisation!r}")
+        if parameterisation == "auto":
+            parameterisation = "atlas" if uv_stretch(surface, surface.host_face_uvs) > MAX_BAKE_UV_STRETCH else "bake"
+        self.distance = distance
+        self.parameterisation = parameterisation
+        self.surface = surface
+        self.particles = particles
+        self.resolution = resolution
+        device = surface.device
+        count = particles.particle_count
+        h = particles.smoothing_length
+        if parameterisation == "atlas":
+            face_uvs = unwrap_uvs(surface.host_points, surface.host_faces)
+        else:
+            face_uvs = surface.host_face_uvs
+        self.field_grid = FieldGrid.build(surface, face_uvs, resolution, h, surface_distance=distance == "surface")
+        self.seam_folds = SeamFolds.build(surface, self.field_grid, h) if fold_seams else None
+        if self.seam_folds is not None and self.seam_folds.edge_count == 0:
+            self.seam_folds = None
+        self.splats = SplatList()
+        self.splats.direct_count = count
+        self.splats.fold_count = wp.zeros(1, dtype=wp.int32, device=device)
+        self._allocate_splats(FOLDS_PER_PARTICLE * count if self.seam_folds is not None else 0)
+        self.fold_overflow_seen = 0
+        self.constants = KernelConstants()
+        self.constants.h = h
+        self.constants.poly6 = poly6_constant(h)
+        self.constants.spiky_grad = spiky_gradient_constant(h)
+        self.constants.visc_lap = viscosity_laplacian_constant(h)
+        self.constants.reach = SPLAT_REACH * h
+        self.constants.surface_distance = int(distance == "surface")
+
+        shape = (resolution, resolution)
+        self.field_density = wp.zeros(shape, dtype=float, device=device)
+        self.field_pressure0 = wp.zeros(shape, dtype=wp.vec3, device=device)
+        self.field_pressure1 = wp.zeros(shape, dtype=wp.vec3, device=device)
+        self.particle_accel = wp.zeros(count, dtype=wp.vec3, device=device)
+        self.particle_pressure = wp.zeros(count, dtype=float, device=device)
+        self.viscous = particles.has_viscosity
+        present = particles.host_fluid["count"] > 0
+        self.mixed_viscosity = self.viscous and len(np.unique(particles.host_fluid["viscosity"][present])) > 1
+        if self.viscous:
+            self.field_viscosity0 = wp.zeros(shape, dtype=wp.vec3, device=device)
+            self.field_viscosity1 = wp.zeros(shape, dtype=float, device=device)
+        if self.mixed_viscosity:
+            self.field_viscosity_nu0 = wp.zeros(shape, dtype=wp.vec3, device=device)
+            self.field_viscosity_nu1 = wp.zeros(shape, dtype=float, device=device)
+
+        self.passes = ["locate"]
+        if self.seam_folds is not None:
+            self.passes.append("fold_seams")
+        self.passes += ["splat_density", "gather_density", "splat_pressure", "gather_pressure"]
+        if self.viscous:
+            self.passes += ["splat_viscosity", "gather_viscosity"]
+        self.passes.append("integrate")
+
+        self.check_interval = check_interval
+        sample = np.random.default_rng(0).permutation(count)[:check_sample] if check_interval else np.zeros(0)
+        self.check_sample = wp.array(np.sort(sample).astype(np.int32), dtype=wp.int32, device=device)
+        self.check_rho = wp.zeros(len(sample), dtype=float, device=device)
+        self.check_grid = surface.hash_grid(h) if check_interval else None
+        self.check_errors: list[float] = []
+        self.step_count = 0
+        shortest, longest = self.field_grid.kernel_axes_texels(h)
+        self.kernel_texels = float(np.median(shortest)) if len(shortest) else 0.0
+        self.kernel_cut_faces = int((longest > MAX_SPLAT_RADIUS_TEXELS).sum())
+        self.fold_total = 0
+        self.fold_checks = 0
+
+    def step(self, state_in: State, state_out: State, control: Control, dt: float) -> None:
+        """Advances ``state_in`` by ``dt`` seconds into ``state_out``.
+
+        The density check and the fold buffer's growth read device memory on the host; they are
+        left out while a CUDA graph is being captured, so a captured step holds kernels only."""
+        host_checks = not getattr(self.surface.device, "is_capturing", False)
+        self.locate_particles(state_in)
+        if self.seam_folds is not None:
+            self.fold_across_seams(state_in)
+        self.splat_density(state_in)
+        self.gather_density(state_in)
+        if host_checks and self.check_interval and self.step_count % self.check_interval == 0:
+            self.check_density(state_in)
+        self.splat_pressure(state_in)
+        self.gather_pressure(state_in)
+        if self.viscous:
+            self.splat_viscosity(state_in)
+            self.gather_viscosity(state_in)
+        integrate_particles(self.surface, self.particles, state_in, state_out, self.particle_accel, control, dt)
+        self.step_count += 1
+        # on the CPU the count is host memory; on a GPU reading it stalls the stream, so it is read
+        # once per density check
+        interval = self.check_interval or CHECK_INTERVAL
+        if host_checks and self.seam_folds is not None and (
+                not self.surface.device.is_cuda or self.step_count % interval == 1):
+            self._grow_folds_if_full()
+
+    def checkpoint_arrays(self) -> dict[str, wp.array]:
+        """What carries over from step to step: the last accelerations (they set the next frame's
+        time step), the fold buffer's size, and the counters behind the diagnostics. The fields
+        themselves are rebuilt every step."""
+        counters = [self.step_count, self.fold_total, self.fold_checks, self.fold_overflow_seen,
+                    self._splat_dim() - self.splats.direct_count]
+        return {"accel": self.particle_accel,
+                "counters": wp.array(counters, dtype=wp.int64, device="cpu"),
+                "check_errors": wp.array(np.asarray(self.check_errors, dtype=np.float64), dtype=wp.float64, device="cpu")}
+
+    def restore_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        self.particle_accel.assign(arrays["accel"])
+        self.step_count, self.fold_total, self.fold_checks, self.fold_overflow_seen, capacity = \
+            (int(c) for c in arrays["counters"])
+        if capacity != self._splat_dim() - self.splats.direct_count:
+            self._allocate_splats(capacity)
+        self.check_errors = [float(e) for e in arrays["check_errors"]]
+
+    def _allocate_splats(self, fold_capacity: int) -> None:
+        device = self.surface.device
+        size = self.splats.direct_count + fold_capacity
+        self.splats.particle = wp.zeros(size, dtype=wp.int32, device=device)
+        self.splats.uv = wp.zeros(size, dtype=wp.vec2, device=device)
+        self.splats.face = wp.zeros(size, dtype=wp.int32, device=device)
+
+    def _grow_folds_if_full(self) -> None:
+        """Makes room for twice the folds the last step needed when it needed more than there was
+        room for (that step ran without the folds that did not fit; the report counts them)."""
+        needed = int(self.splats.fold_count.numpy()[0])
+        capacity = self._splat_dim() - self.splats.direct_count
+        self.fold_total += min(needed, capacity)
+        self.fold_checks += 1
+        if needed > capacity:
+            self.fold_overflow_seen += needed - capacity
+            self._allocate_splats(2 * needed)
+
+    def diagnostics(self) -> dict:
+        """What the report says about this solver.
+
+        ``field_vs_pairwise_error`` (an error indicator) is the worst, over the run's density
+        checks, of the mean relative difference between the field density and the exact
+        pairwise density on a sample of particles. The others describe the fields: their
+        resolution, the median kernel radius in texels, the folds made per step, and folds or
+        kernels that did not fit (both should be 0).
+        """
+        return {
+            "field_vs_pairwise_error": max(self.check_errors) if self.check_errors else None,
+            "field_density_checks": len(self.check_errors),
+            "field_resolution": self.resolution,
+            "field_parameterisation": self.parameterisation,
+            "field_charts": self.field_grid.island_count,
+            "field_kernel_texels": self.kernel_texels,
+            "field_seam_folds_per_step": self.fold_total / self.fold_checks if self.fold_checks else 0.0,
+            "field_fold_overflow": self.fold_overflow_seen,
+            "field_kernels_cut": self.kernel_cut_faces,
+        }
+
+    # --- passes, one launcher each, in the order of a step --------------------------------------
+
+    def _splat_dim(self) -> int:
+        return self.splats.particle.shape[0]
+
+    def locate_particles(self, state: State) -> None:
+        p = self.particles
+        self.splats.fold_count.zero_()
+        wp.launch(locate_particles, dim=p.particle_count,
+                  inputs=[self.field_grid.arrays.face_texel_uv, state.particle_face, state.particle_bary],
+                  outputs=[self.splats], device=self.surface.device)
+
+    def fold_across_seams(self, state: State) -> None:
+        s = self.surface
+        wp.launch(fold_across_seams, dim=self.particles.particle_count,
+                  inputs=[self.field_grid.arrays, self.seam_folds.arrays, state.particle_x,
+                          self.particles.smoothing_length],
+                  outputs=[self.splats], device=s.device)
+
+    def splat_density(self, state: State) -> None:
+        p = self.particles
+        self.field_density.zero_()
+        wp.launch(splat_density_field, dim=self._splat_dim(),
+                  inputs=[self.field_grid.arrays, self.splats, state.particle_x, state.particle_face,
+                          self.surface.face_normal, p.particle_fluid, p.fluid_mass, self.constants],
+                  outputs=[self.field_density], device=self.surface.device)
+
+    def gather_density(self, state: State) -> None:
+        p = self.particles
+        wp.launch(gather_density_field, dim=p.particle_count,
+                  inputs=[self.field_grid.arrays, self.splats, state.particle_x, state.particle_face,
+                          self.surface.face_normal, p.particle_fluid, p.fluid_mass, p.fluid_stiffness,
+                          p.fluid_rest_density, self.constants, self.field_density],
+                  outputs=[state.particle_rho, self.particle_pressure], device=self.surface.device)
+
+    def splat_pressure(self, state: State) -> None:
+        p = self.particles
+        self.field_pressure0.zero_()
+        self.field_pressure1.zero_()
+        wp.launch(splat_pressure_fields, dim=self._splat_dim(),
+                  inputs=[self.field_grid.arrays, self.splats, state.particle_x, state.particle_face,
+                          self.surface.face_normal, p.particle_fluid, state.particle_rho, self.particle_pressure,
+                          p.fluid_mass, self.constants],
+                  outputs=[self.field_pressure0, self.field_pressure1], device=self.surface.device)
+
+    def gather_pressure(self, state: State) -> None:
+        s, p = self.surface, self.particles
+        wp.launch(gather_pressure_fields, dim=p.particle_count,
+                  inputs=[self.field_grid.arrays, self.splats, state.particle_x, state.particle_face, p.particle_fluid,
+                          state.particle_rho, self.particle_pressure, s.face_normal, p.fluid_mass, self.constants,
+                          self.field_pressure0, self.field_pressure1],
+                  outputs=[self.particle_accel], device=s.device)
+
+    def _viscosity_fields(self) -> list:
+        nu0, nu1 = (self.field_viscosity_nu0, self.field_viscosity_nu1) if self.mixed_viscosity else \
+            (self.field_viscosity0, self.field_viscosity1)  # not written when not mixed
+        return [self.field_viscosity0, self.field_viscosity1, nu0, nu1]
+
+    def splat_viscosity(self, state: State) -> None:
+        p = self.particles
+        fields = self._viscosity_fields()
+        for field in fields[: 4 if self.mixed_viscosity else 2]:
+            field.zero_()
+        wp.launch(splat_viscosity_fields, dim=self._splat_dim(),
+                  inputs=[self.field_grid.arrays, self.splats, state.particle_x, state.particle_face,
+                          self.surface.face_normal, state.particle_v, p.particle_fluid, state.particle_rho,
+                          p.fluid_mass, p.fluid_viscosity, int(self.mixed_viscosity), self.constants],
+                  outputs=fields, device=self.surface.device)
+
+    def gather_viscosity(self, state: State) -> None:
+        s, p = self.surface, self.particles
+        wp.launch(gather_viscosity_fields, dim=p.particle_count,
+                  inputs=[self.field_grid.arrays, self.splats, state.particle_v, state.particle_face, p.particle_fluid,
+                          s.face_normal, p.fluid_viscosity, int(self.mixed_viscosity), *self._viscosity_fields()],
+                  outputs=[self.particle_accel], device=s.device)
+
+    def check_density(self, state: State) -> None:
+        """Compares the field density of a sample of particles with the exact pairwise sum."""
+        s, p = self.surface, self.particles
+        if len(self.check_rho) == 0:
+            return
+        h = p.smoothing_length
+        self.check_grid.build(state.particle_x, h)
+        wp.launch(eval_sample_pairwise_density, dim=len(self.check_rho),
+                  inputs=[self.check_grid.id, self.check_sample, state.particle_x, state.particle_face,
+                          p.particle_fluid, s.face_normal, p.fluid_mass, h, self.constants.poly6],
+                  outputs=[self.check_rho], device=s.device)
+        exact = self.check_rho.numpy()
+        field = state.particle_rho.numpy()[self.check_sample.numpy()]
+        self.check_errors.append(float(np.mean(np.abs(field - exact) / exact)))

@@ -1,0 +1,372 @@
+"""The field solver (the paper's field maps): its split of the SPH sums is exact, its fields
+converge to the neighbour solver's pairwise sums as the resolution grows, seams are folded, it
+allocates only the fields a scene needs, and it bakes."""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import warp as wp
+
+from flowtex.bake import bake
+from flowtex.particles import seed_particles
+from flowtex.primitives import plane, uv_sphere
+from flowtex.scene import Fluid, Scene, Source, load_scene
+from flowtex.solvers.field import SolverField
+from flowtex.solvers.neighbor import SolverNeighbor
+from flowtex.state import Control
+from flowtex.surface import Surface
+
+SAMPLES = Path(__file__).parent.parent / "samples"
+
+
+# --- the split, in numpy, independent of any grid -----------------------------------------------
+
+
+def spiky_gradient(offset: np.ndarray, h: float) -> np.ndarray:
+    """grad_x W_spiky(|x|) for offsets (..., 2), zero at the origin as in flowtex.sph."""
+    r = np.linalg.norm(offset, axis=-1, keepdims=True)
+    safe = np.where(r > 0, r, 1.0)
+    return np.where((r > 0) & (r < h), -30.0 / (np.pi * h**5) * (h - r) ** 2 / safe * offset, 0.0)
+
+
+def viscosity_laplacian(r: np.ndarray, h: float) -> np.ndarray:
+    return np.where(r < h, 40.0 / (np.pi * h**5) * (h - r), 0.0)
+
+
+@pytest.fixture
+def random_fluid():
+    """120 particles in a unit square of two fluids with different viscosities, with random
+    densities, pressures and velocities: the sums must agree for any values, not just physical ones."""
+    rng = np.random.default_rng(3)
+    n, h = 120, 0.25
+    return {
+        "x": rng.random((n, 2)), "h": h, "m": rng.uniform(0.5, 2.0, n), "rho": rng.uniform(800.0, 1200.0, n),
+        "p": rng.uniform(0.0, 500.0, n), "v": rng.normal(size=(n, 2)), "nu": np.where(rng.random(n) < 0.5, 0.01, 0.05),
+    }
+
+
+def test_pressure_split_reproduces_the_pairwise_sum_exactly(random_fluid):
+    f = random_fluid
+    x, h, m, rho, p = f["x"], f["h"], f["m"], f["rho"], f["p"]
+    offset = x[:, None, :] - x[None, :, :]  # x_i - x_j
+    grad = spiky_gradient(offset, h)  # the j = i term is zero, as in the pairwise sum
+    pairwise = -np.einsum("ij,ijd->id", m[None, :] * (p[:, None] + p[None, :]) / (2 * rho[:, None] * rho[None, :]), grad)
+    # the two fields, evaluated at the particles' own positions, every particle splatting (self included)
+    field0 = np.einsum("j,ijd->id", m * p / (2 * rho), grad)
+    field1 = np.einsum("j,ijd->id", m / (2 * rho), grad)
+    split = -(field0 + p[:, None] * field1) / rho[:, None]
+    np.testing.assert_allclose(split, pairwise, rtol=1e-12, atol=1e-12 * np.abs(pairwise).max())
+    # the paper as printed: eq. 16 with a Laplacian, eq. 15 with a minus sign; neither is the sum
+    printed = -(field0 - p[:, None] * field1) / rho[:, None]
+    assert np.abs(printed - pairwise).max() > 0.1 * np.abs(pairwise).max()
+
+
+def test_viscosity_split_reproduces_the_pairwise_sum_exactly(random_fluid):
+    f = random_fluid
+    x, h, m, rho, v, nu = f["x"], f["h"], f["m"], f["rho"], f["v"], f["nu"]
+    lap = viscosity_laplacian(np.linalg.norm(x[:, None, :] - x[None, :, :], axis=-1), h)
+    nu_ij = 0.5 * (nu[:, None] + nu[None, :])
+    # the pair sum skips j = i; its term (v_i - v_i) is zero anyway
+    pairwise = np.einsum("ij,ijd->id", nu_ij * m[None, :] / rho[None, :] * lap, v[None, :, :] - v[:, None, :])
+    # fields include every particle's own splat; the two self terms cancel in the reader
+    field0 = np.einsum("ij,jd->id", m[None, :] / rho[None, :] * lap, v)
+    field1 = (m[None, :] / rho[None, :] * lap).sum(axis=1)
+    field_nu0 = np.einsum("ij,jd->id", (nu * m / rho)[None, :] * lap, v)
+    field_nu1 = ((nu * m / rho)[None, :] * lap).sum(axis=1)
+    split = 0.5 * nu[:, None] * (field0 - v * field1[:, None]) + 0.5 * (field_nu0 - v * field_nu1[:, None])
+    np.testing.assert_allclose(split, pairwise, rtol=1e-10, atol=1e-12 * np.abs(pairwise).max())
+    # one viscosity for all: the two fields of the paper, nu (I^v0 - v_i I^v1)
+    single = 0.03
+    pairwise_single = single * np.einsum("ij,ijd->id", m[None, :] / rho[None, :] * lap, v[None, :, :] - v[:, None, :])
+    np.testing.assert_allclose(single * (field0 - v * field1[:, None]), pairwise_single, rtol=1e-10,
+                               atol=1e-12 * np.abs(pairwise_single).max())
+
+
+# --- convergence to the neighbour solver ------------------------------------------------------------
+
+
+def configuration(mesh, count: int, source: Source, device: str, viscosity: float = 0.01):
+    """Particles at rest positions with random tangent velocities (so the viscous force is not zero)."""
+    surface = Surface.from_mesh(mesh, device=device)
+    scene = Scene(particle_count=count, coverage=1.0, fluids=[Fluid(viscosity=viscosity, source=source)])
+    particles, state = seed_particles(surface, scene)
+    rng = np.random.default_rng(1)
+    normal = surface.host_face_normal[state.particle_face.numpy()]
+    v = rng.normal(size=(particles.particle_count, 3))
+    v -= np.einsum("nd,nd->n", v, normal)[:, None] * normal
+    state.particle_v.assign(v.astype(np.float32))
+    return surface, particles, state
+
+
+def pairwise_reference(surface, particles, state):
+    """Density, pressure and viscous accelerations of the neighbour solver (no artificial viscosity,
+    which the field solver does not have)."""
+    solver = SolverNeighbor(surface, particles, artificial_viscosity=0.0)
+    solver.find_neighbors(state)
+    solver.eval_density(state)
+    rho = state.particle_rho.numpy().copy()
+    solver.eval_pressure_force(state)
+    pressure = solver.particle_accel.numpy().copy()
+    solver.eval_viscosity_force(state)
+    return rho, pressure, solver.particle_accel.numpy() - pressure
+
+
+def field_values(surface, particles, state, resolution: int, **options):
+    solver = SolverField(surface, particles, resolution=resolution, check_interval=0, **options)
+    solver.locate_particles(state)
+    if solver.seam_folds is not None:
+        solver.fold_across_seams(state)
+    solver.splat_density(state)
+    solver.gather_density(state)
+    rho = state.particle_rho.numpy().copy()
+    solver.splat_pressure(state)
+    solver.gather_pressure(state)
+    pressure = solver.particle_accel.numpy().copy()
+    if not solver.viscous:
+        return rho, pressure, None
+    solver.splat_viscosity(state)
+    solver.gather_viscosity(state)
+    return rho, pressure, solver.particle_accel.numpy() - pressure
+
+
+def errors(reference, values, where) -> tuple[float, float, float]:
+    """Mean relative density error, and relative L2 errors of the pressure and viscous forces."""
+    (rho0, pressure0, viscous0), (rho, pressure, viscous) = reference, values
+
+    def relative(a, b):
+        return float(np.linalg.norm(a[where] - b[where]) / np.linalg.norm(b[where]))
+
+    return float(np.mean(np.abs(rho[where] - rho0[where]) / rho0[where])), relative(pressure, pressure0), relative(viscous, viscous0)
+
+
+def assert_converges(table: dict[int, tuple], small: tuple[float, float, float]) -> None:
+    names = ("density", "pressure force", "viscous force")
+    resolutions = sorted(table)
+    for k, name in enumerate(names):
+        values = [table[r][k] for r in resolutions]
+        assert all(b < a for a, b in zip(values, values[1:])), f"{name} error does not fall with resolution: {values}"
+        assert values[-1] < small[k], f"{name} error at {resolutions[-1]}^2 is {values[-1]:.4f}"
+
+
+def test_fields_converge_to_pairwise_sums_on_a_plane(device):
+    surface, particles, state = configuration(plane(divisions=16), 700, Source(kind="uv_rect", rect=(0.1, 0.1, 0.9, 0.9)), device)
+    reference = pairwise_reference(surface, particles, state)
+    everywhere = np.ones(particles.particle_count, dtype=bool)
+    table = {r: errors(reference, field_values(surface, particles, state, r), everywhere) for r in (64, 128, 256)}
+    # measured: density 2.9%, 0.7%, 0.17%; pressure 19%, 4.2%, 1.0%; viscosity 4.2%, 1.3%, 0.44%
+    assert_converges(table, small=(0.005, 0.03, 0.015))
+
+
+def test_paper_metric_distance_is_exact_on_an_affine_map(device):
+    """On a plane with uniform UVs the metric distance of eq. 13 is the 3D distance: the paper's
+    kernel and flowtex's default give the same fields."""
+    surface, particles, state = configuration(plane(divisions=8), 300, Source(kind="uv_rect", rect=(0.1, 0.1, 0.9, 0.9)), device)
+    metric = field_values(surface, particles, state, 128, distance="metric")
+    exact = field_values(surface, particles, state, 128, distance="surface")
+    for a, b in zip(metric, exact):
+        np.testing.assert_allclose(a, b, rtol=2e-3, atol=2e-3 * np.abs(b).max())
+
+
+def test_fields_converge_to_pairwise_sums_on_a_sphere_away_from_the_poles(device):
+    mesh = uv_sphere(segments=32, rings=16)
+    surface, particles, state = configuration(mesh, 1000, Source(kind="sphere", center=(0.0, 0.0, 0.0), radius=2.0), device)
+    reference = pairwise_reference(surface, particles, state)
+    away_from_poles = np.abs(state.particle_x.numpy()[:, 1]) < 0.7
+    table = {r: errors(reference, field_values(surface, particles, state, r), away_from_poles) for r in (64, 128, 256)}
+    # measured: density 4.1%, 1.0%, 0.23%; pressure 32%, 6.6%, 1.7%; viscosity 5.0%, 1.7%, 0.6%
+    assert_converges(table, small=(0.006, 0.04, 0.015))
+
+
+def test_kernel_footprint_is_the_oriented_ellipse_of_the_metric(device):
+    """One particle on a plane whose UVs are sheared and stretched (not conformal): the texels it
+    splats into are those with du^T G du < h^2, an oriented ellipse (eq. 13; eq. 14's axis-aligned
+    ellipse is the conformal case)."""
+    mesh = plane(divisions=4)
+    shear = np.array([[0.8, 0.3], [0.0, 0.5]])
+    mesh = dataclasses.replace(mesh, face_uvs=0.1 + mesh.face_uvs @ shear.T)
+    surface, particles, state = configuration(mesh, 1, Source(kind="uv_rect", rect=(0.5, 0.3, 0.52, 0.32)), device,
+                                              viscosity=0.0)
+    solver = SolverField(surface, particles, resolution=128, distance="metric", parameterisation="bake", check_interval=0)
+    solver.locate_particles(state)
+    solver.splat_density(state)
+    touched = solver.field_density.numpy() > 0.0
+    grid = solver.field_grid
+    p = solver.splats.uv.numpy()[0]
+    g = grid.host_face_metric[state.particle_face.numpy()[0]]
+    assert abs(g[0, 1]) > 0.1 * np.sqrt(g[0, 0] * g[1, 1]), "the metric has a cross term: the ellipse is oriented"
+    y, x = np.mgrid[0:128, 0:128]
+    dx, dy = x - p[0], y - p[1]
+    inside = g[0, 0] * dx * dx + 2 * g[0, 1] * dx * dy + g[1, 1] * dy * dy < particles.smoothing_length**2
+    assert inside.sum() > 30
+    # texels on the ellipse's rim take W = 0 exactly; everything else matches
+    rim = np.abs(np.sqrt(g[0, 0] * dx * dx + 2 * g[0, 1] * dx * dy + g[1, 1] * dy * dy) - particles.smoothing_length) < 1e-3 * particles.smoothing_length
+    assert np.array_equal(touched | rim, inside | rim)
+
+
+# --- seams ----------------------------------------------------------------------------------------
+
+
+def near_seam_density_error(surface, particles, state, reference, fold: bool, resolution: int, where=None,
+                            **options) -> tuple[float, float]:
+    """Mean relative density error of particles within h/2 of a seam of the solver's
+    parameterisation, and of particles more than 1.5 h from any (among ``where``)."""
+    solver = SolverField(surface, particles, resolution=resolution, fold_seams=True, check_interval=0, **options)
+    ends = solver.seam_folds.arrays.edge_end.numpy()
+    x = state.particle_x.numpy()
+    a, d = ends[:, 0], ends[:, 1] - ends[:, 0]
+    t = np.clip(np.einsum("nsd,sd->ns", x[:, None, :] - a[None], d) / np.einsum("sd,sd->s", d, d)[None], 0.0, 1.0)
+    gap = np.linalg.norm(x[:, None, :] - (a[None] + t[..., None] * d[None]), axis=2).min(axis=1) / particles.smoothing_length
+    rho = field_values(surface, particles, state, resolution, fold_seams=fold, **options)[0]
+    error = np.abs(rho - reference) / reference
+    where = np.ones(len(x), dtype=bool) if where is None else where
+    return float(error[(gap < 0.5) & where].mean()), float(error[(gap > 1.5) & where].mean())
+
+
+def test_fold_carries_fluid_across_a_sphere_meridian(device):
+    """The UV sphere's seam runs inside its one chart, from u = 1 back to u = 0. (Away from the
+    poles: each triangle of a pole's fan has a UV apex of its own, with gaps between them.)"""
+    surface, particles, state = configuration(uv_sphere(), 800, Source(kind="sphere", center=(0.0, 0.0, 0.0), radius=2.0), device)
+    reference = pairwise_reference(surface, particles, state)[0]
+    away_from_poles = np.abs(state.particle_x.numpy()[:, 1]) < 0.7
+    folded, interior = near_seam_density_error(surface, particles, state, reference, True, 256, away_from_poles)
+    unfolded, _ = near_seam_density_error(surface, particles, state, reference, False, 256, away_from_poles)
+    # measured: 7% without the fold, 0.2% with it, as in the interior
+    assert unfolded > 0.05
+    assert folded < 2.0 * interior + 0.005
+
+
+@pytest.mark.parametrize("parameterisation", ["bake", "atlas"])
+def test_fold_removes_most_of_the_seam_error_on_spot(shared_meshes, parameterisation):
+    """Spot's 13 UV charts (or the 39 of the solver's own atlas): without the fold, fluid at a seam
+    misses what lies across it."""
+    from flowtex.mesh_io import load_mesh
+
+    mesh = load_mesh(shared_meshes / "spot_triangulated.obj")
+    surface, particles, state = configuration(mesh, 2500, Source(kind="sphere", center=(0.0, 0.0, 0.0), radius=100.0), "cpu",
+                                              viscosity=0.0)
+    reference = pairwise_reference(surface, particles, state)[0]
+    folded, interior = near_seam_density_error(surface, particles, state, reference, True, 256, parameterisation=parameterisation)
+    unfolded, _ = near_seam_density_error(surface, particles, state, reference, False, 256, parameterisation=parameterisation)
+    # measured at 256^2 (bake / atlas): 20% / 13% without, 2.5% / 0.9% with; interior 2.3% / 0.7%
+    assert unfolded > 0.1
+    assert folded < unfolded / 4.0
+    assert folded < 1.5 * interior + 0.01
+
+
+# --- what is allocated and run --------------------------------------------------------------------
+
+
+def small_solver(viscosities, device="cpu", **options):
+    surface = Surface.from_mesh(uv_sphere(), device=device)
+    fluids = [Fluid(name=f"f{i}", viscosity=nu) for i, nu in enumerate(viscosities)]
+    particles, state = seed_particles(surface, Scene(particle_count=200, fluids=fluids))
+    return SolverField(surface, particles, resolution=64, **options), state
+
+
+def test_no_viscosity_fields_for_an_inviscid_fluid():
+    solver, _ = small_solver([0.0])
+    assert "splat_viscosity" not in solver.passes and "gather_viscosity" not in solver.passes
+    assert not hasattr(solver, "field_viscosity0") and not hasattr(solver, "field_viscosity_nu0")
+
+
+def test_fluids_of_one_viscosity_need_two_viscosity_fields_and_mixed_fluids_four():
+    one, _ = small_solver([0.002, 0.002])
+    assert hasattr(one, "field_viscosity0") and not hasattr(one, "field_viscosity_nu0")
+    mixed, _ = small_solver([0.0, 0.002])
+    assert hasattr(mixed, "field_viscosity0") and hasattr(mixed, "field_viscosity_nu0")
+    assert mixed.passes[-3:] == ["splat_viscosity", "gather_viscosity", "integrate"]
+
+
+def test_no_fold_pass_without_seams():
+    surface = Surface.from_mesh(plane(divisions=4), device="cpu")
+    particles, _ = seed_particles(surface, Scene(particle_count=50))
+    solver = SolverField(surface, particles, resolution=64)
+    assert solver.seam_folds is None and "fold_seams" not in solver.passes
+
+
+def test_fold_buffer_grows_when_a_step_needs_more_room():
+    solver, state = small_solver([0.0])
+    solver._allocate_splats(1)
+    control = Control(gravity=wp.array([[0.0, -9.81, 0.0]], dtype=wp.vec3, device="cpu"))
+    out = state.clone()
+    solver.step(state, out, control, 1e-4)
+    needed = int(solver.splats.fold_count.numpy()[0])
+    assert needed > 1
+    assert solver._splat_dim() - solver.splats.direct_count >= needed
+    assert solver.diagnostics()["field_fold_overflow"] == needed - 1
+
+
+def test_checkpoint_continues_bit_for_bit():
+    solver, state = small_solver([0.0, 0.002])
+    control = Control(gravity=wp.array([[0.0, -9.81, 0.0]], dtype=wp.vec3, device="cpu"))
+    a, b = state, state.clone()
+    for _ in range(3):
+        solver.step(a, b, control, 2e-3)
+        a, b = b, a
+    saved = {name: array.numpy().copy() for name, array in solver.checkpoint_arrays().items()}
+    saved_state = a.clone()
+    solver.step(a, b, control, 2e-3)
+    expected = b.particle_x.numpy().copy()
+    fresh, _ = small_solver([0.0, 0.002])
+    fresh.restore_arrays(saved)
+    out = saved_state.clone()
+    fresh.step(saved_state, out, control, 2e-3)
+    assert np.array_equal(out.particle_x.numpy(), expected)
+    assert fresh.step_count == solver.step_count
+
+
+# --- bakes ------------------------------------------------------------------------------------------
+
+
+def test_bake_with_the_field_solver_loses_no_particles(device, tmp_path):
+    scene = Scene(particle_count=400, frames=4, resolution=64, solver="field", field_resolution=128,
+                  fluids=[Fluid(name="a"), Fluid(name="b", viscosity=0.002)])
+    result = bake(uv_sphere(), scene, out_dir=tmp_path, device=device)
+    report = result.report
+    assert report["status"] == "finished"
+    assert report["errors"]["particles_lost"] == 0
+    assert 0.0 <= report["errors"]["field_vs_pairwise_error"] < 0.15
+    assert report["steps"]["field_resolution"] == 128
+    assert {"splat_density", "gather_density", "splat_pressure", "gather_pressure", "splat_viscosity"} <= set(report["passes"])
+    assert "neighbors" not in report["passes"]
+
+
+PAPER_SAMPLES = sorted(SAMPLES.glob("paper_*.toml"))
+
+
+def test_the_papers_scenes_are_samples():
+    assert {p.stem for p in PAPER_SAMPLES} >= {"paper_sph_letters", "paper_bunny", "paper_many_31k", "paper_many_227k"}
+
+
+@pytest.mark.parametrize("path", PAPER_SAMPLES, ids=lambda p: p.stem)
+def test_paper_sample_bakes_with_the_field_solver(path, tmp_path, request):
+    scene = load_scene(path)
+    assert path.read_text().startswith("# "), "each sample says in one line what it shows"
+    assert scene.solver == "field"
+    scene.frames, scene.resolution, scene.particle_count, scene.field_resolution = 2, 32, 300, 64
+    if path.stem == "paper_sph_letters":
+        mesh = plane(divisions=32)
+    elif path.stem == "paper_bunny":
+        from flowtex.mesh_io import load_mesh
+
+        mesh = load_mesh(request.getfixturevalue("shared_meshes") / "bunny.off")
+    else:
+        mesh = uv_sphere()
+    result = bake(mesh, scene, out_dir=tmp_path, device="cpu")
+    assert result.report["status"] == "finished"
+    assert result.report["errors"]["particles_lost"] == 0
+    assert ("obstacles" in result.report["passes"]) == bool(scene.obstacles)
+
+
+def test_the_letters_mask_is_the_one_flowtex_draws():
+    from PIL import Image
+
+    from flowtex.primitives import sph_letters_mask
+
+    drawn = np.asarray(sph_letters_mask(512))
+    assert np.array_equal(np.asarray(Image.open(SAMPLES / "paper_sph_letters.png").convert("L")), drawn)
+    # the letters sit in the lower part of the plane, below the paint's starting band
+    rows = np.flatnonzero(drawn.max(axis=1) > 127)
+    assert 1.0 - rows.max() / 512 > 0.05 and 1.0 - rows.min() / 512 < 0.5
