@@ -5,8 +5,8 @@
 
 For each mesh (a UV sphere, and the Stanford bunny when the shared meshes are there), solver and
 particle count: the full surface step (neighbour lists, density, pressure, integration with
-surface walking), median of many repetitions after warm-up, device synchronised; uncaptured,
-and replayed as a CUDA graph where the step can be captured. Then the bake of one frame (the
+surface walking), median of many repetitions after warm-up, device synchronised, run as a bake
+runs it (Simulation.run_steps: one CUDA graph replay per step on a GPU). Then the bake of one frame (the
 gather kernel alone, and with the host's map composition) at 1024^2, 2048^2 and 4096^2. The
 flat-SPH probe of ../shared/gpu runs first in the same process's device, as the baseline.
 Up to 300k particles are placed as in a bake (Poisson disk); beyond, uniformly at random
@@ -50,7 +50,7 @@ def step_timings(mesh, name: str, count: int, device: str, solver: str, repeats:
     from flowtex.surface import Surface
 
     surface = Surface.from_mesh(mesh, device=device)
-    scene = Scene(particle_count=count, solver=solver)
+    scene = Scene(particle_count=count, solver=solver, max_substeps=100_000)
     start = time.perf_counter()
     particles, state = seed_particles(surface, scene, poisson=count <= POISSON_LIMIT)
     seed_s = time.perf_counter() - start
@@ -58,27 +58,11 @@ def step_timings(mesh, name: str, count: int, device: str, solver: str, repeats:
     # a frame of adaptive steps relaxes the random placement's clumps before timing
     simulation.advance_frame(2)
     dt, _ = simulation.stable_dt()
-    step_solver = simulation.solver
-    a, b = simulation.state, simulation.next_state
-
-    def step():
-        nonlocal a, b
-        step_solver.step(a, b, simulation.control, dt)
-        a, b = b, a
-
-    inner = max(1, min(200, int(2e6 // count)))
+    inner = max(2, min(200, int(2e6 // count)))
     result = {"mesh": name, "solver": solver, "particles": particles.particle_count, "seed_s": seed_s,
-              "step_ms": median_ms(step, repeats, inner)}
-    if wp.get_device(device).is_cuda:
-        try:
-            # two steps per graph, so the state buffers end where they started
-            with wp.ScopedCapture(device=device) as capture:
-                step()
-                step()
-            result["graph_step_ms"] = median_ms(lambda: wp.capture_launch(capture.graph), repeats, inner) / 2.0
-        except Exception as error:  # report why the step could not be captured, and go on
-            result["graph_error"] = f"{type(error).__name__}: {error}"[:200]
-    result["particle_steps_per_s"] = particles.particle_count / (min(result["step_ms"], result.get("graph_step_ms", 1e30)) * 1e-3)
+              "captured": simulation.capture,
+              "step_ms": median_ms(lambda: simulation.run_steps(inner, dt), repeats, 1) / inner}
+    result["particle_steps_per_s"] = particles.particle_count / (result["step_ms"] * 1e-3)
     return result
 
 
@@ -140,11 +124,11 @@ def main() -> None:
     print(f"\n{results['device']}, {results['date']}")
     for line in results.get("probe", []):
         print(f"probe: {line}")
-    print("\n| mesh | solver | particles | step [ms] | CUDA graph step [ms] | particle-steps/s |")
+    print("\n| mesh | solver | particles | step [ms] | as CUDA graphs | particle-steps/s |")
     print("|---|---|---|---|---|---|")
     for r in results["steps"]:
-        graph = f"{r['graph_step_ms']:.3f}" if "graph_step_ms" in r else r.get("graph_error", "-")[:40]
-        print(f"| {r['mesh']} | {r['solver']} | {r['particles']} | {r['step_ms']:.3f} | {graph} | {r['particle_steps_per_s']:.3g} |")
+        print(f"| {r['mesh']} | {r['solver']} | {r['particles']} | {r['step_ms']:.4f} | {'yes' if r['captured'] else 'no'} "
+              f"| {r['particle_steps_per_s']:.3g} |")
     print("\n| bake of one frame | particles | texels covered | gather kernel [ms] | whole frame, host maps included [ms] |")
     print("|---|---|---|---|---|")
     for r in results["bakes"]:

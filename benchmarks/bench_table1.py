@@ -48,36 +48,17 @@ POISSON_LIMIT = 300_000
 
 
 def timed_steps(simulation, steps: int, device) -> tuple[float, str]:
-    """Median time of one step [s] over blocks of ``steps`` steps, as a CUDA graph where possible."""
-    solver = simulation.solver
+    """Median time of one step [s] over blocks of ``steps`` steps, run as a bake runs them (one
+    CUDA graph replay per step on a GPU)."""
     dt, _ = simulation.stable_dt()
-    a, b = simulation.state, simulation.next_state
-
-    def step():
-        nonlocal a, b
-        solver.step(a, b, simulation.control, dt)
-        a, b = b, a
-
-    run, mode = step, "uncaptured"
-    if device.is_cuda:
-        try:
-            with wp.ScopedCapture(device=device) as capture:
-                step()
-                step()
-            run, mode = (lambda: wp.capture_launch(capture.graph)), "graph"
-        except Exception:  # a step that cannot be captured runs uncaptured
-            run = step
-    per_call = 2 if mode == "graph" else 1
     blocks = []
     for _ in range(3):
         wp.synchronize_device(device)
         start = time.perf_counter()
-        for _ in range(max(1, steps // per_call)):
-            run()
+        simulation.run_steps(steps, dt)
         wp.synchronize_device(device)
-        blocks.append((time.perf_counter() - start) / (max(1, steps // per_call) * per_call))
-    simulation.state, simulation.next_state = a, b
-    return statistics.median(blocks), mode
+        blocks.append((time.perf_counter() - start) / steps)
+    return statistics.median(blocks), "graph" if simulation.capture else "uncaptured"
 
 
 def run_case(surface, particles, state, solver: str, resolution: int | None, args, device) -> dict:
@@ -91,11 +72,10 @@ def run_case(surface, particles, state, solver: str, resolution: int | None, arg
     simulation = Simulation(surface, particles, state.clone(), scene)
     row["setup_s"] = time.perf_counter() - start
     # one step compiles every kernel; two more give the time a step takes, for the budget
-    simulation.solver.step(simulation.state, simulation.next_state, simulation.control, 1e-6)
+    simulation.run_steps(1, 1e-6)
     wp.synchronize_device(device)
     start = time.perf_counter()
-    for _ in range(2):
-        simulation.solver.step(simulation.state, simulation.next_state, simulation.control, 1e-6)
+    simulation.run_steps(2, 1e-6)
     wp.synchronize_device(device)
     # doubled: at rest the first steps are cheaper than moving ones (lists, folds, caches)
     estimate = (time.perf_counter() - start)

@@ -52,20 +52,41 @@ class StepStatistics:
         }
 
 
-def rotation_matrix(axis, angle: float) -> np.ndarray:
-    """Rotation by ``angle`` radians about ``axis`` (Rodrigues)."""
-    k = np.asarray(axis, dtype=np.float64)
-    k = k / np.linalg.norm(k)
-    cross = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * cross + (1.0 - math.cos(angle)) * cross @ cross
+@wp.kernel
+def turn_gravity(
+    gravity_world: wp.vec3,
+    axis: wp.vec3,
+    radians_per_second: float,
+    start: wp.float64,
+    time: wp.array(dtype=wp.float64),
+    dt: wp.array(dtype=float),
+    gravity: wp.array(dtype=wp.vec3),
+):
+    """Gravity in the model's frame at ``time[0]`` (see :func:`gravity_in_model`), then the clock
+    moves on by one step: the turning model's control, computed on the device."""
+    turned = wp.float64(0.0)
+    if time[0] > start:
+        turned = time[0] - start
+    angle = radians_per_second * float(turned)
+    gravity[0] = wp.quat_rotate_inv(wp.quat_from_axis_angle(wp.normalize(axis), angle), gravity_world)
+    time[0] = time[0] + wp.float64(dt[0])
 
 
-def gravity_in_model(gravity_world: np.ndarray, rotation: Rotation | None, time: float) -> np.ndarray:
-    """Gravity seen from the model's own frame at ``time``, as the model turns in the world."""
-    if rotation is None or time <= rotation.start:
-        return gravity_world
-    angle = math.radians(rotation.degrees_per_second) * (time - rotation.start)
-    return rotation_matrix(rotation.axis, angle).T @ gravity_world
+def gravity_in_model(gravity_world, rotation: Rotation, time: float) -> np.ndarray:
+    """Gravity seen from the model's own frame at ``time``, as the model turns in the world
+    (what :func:`turn_gravity` computes each step, here on the host's device)."""
+    control = Control.create(gravity_world, "cpu")
+    control.time.fill_(time)
+    _launch_turn_gravity(gravity_world, rotation, control, "cpu")
+    return control.gravity.numpy()[0]
+
+
+def _launch_turn_gravity(gravity_world, rotation: Rotation, control: Control, device) -> None:
+    wp.launch(turn_gravity, dim=1,
+              inputs=[wp.vec3(*np.asarray(gravity_world, dtype=np.float64)),
+                      wp.vec3(*np.asarray(rotation.axis, dtype=np.float64)),
+                      math.radians(rotation.degrees_per_second), rotation.start, control.time, control.dt],
+              outputs=[control.gravity], device=device)
 
 
 class Simulation:
@@ -87,11 +108,14 @@ class Simulation:
         self.time = 0.0
         self.frame_dt = 1.0 / scene.fps
         self.gravity_world = np.asarray(scene.gravity, dtype=np.float64) / particles.meters_per_unit
-        self.control = Control(gravity=wp.array([self.gravity_world], dtype=wp.vec3, device=surface.device))
+        self.control = Control.create(self.gravity_world, surface.device)
         self.stats = StepStatistics()
         # a step of zero length evaluates the starting state's forces, which the first frame's
         # time step must respect (particles started on top of each other push hard)
-        self.solver.step(self.state, self.next_state, self.control, 0.0)
+        self.solver.step(self.state, self.next_state, self.control)
+        # on a GPU each step runs as a CUDA graph, one per direction between the two states
+        self.capture = surface.device.is_cuda and wp.is_mempool_enabled(surface.device)
+        self._graphs: dict[int, wp.Graph] = {}
         self.passes = list(self.solver.passes)
         if self.obstacles is not None:
             self.passes.insert(self.passes.index("integrate") + 1, "obstacles")
@@ -145,7 +169,6 @@ class Simulation:
         """
         remaining = self.frame_dt
         substeps = 0
-        rotating = self.scene.rotation is not None
         h = self.particles.smoothing_length
         while remaining > 0.0:
             dt_stable, limit, accel_max = self._plan_step()
@@ -156,18 +179,40 @@ class Simulation:
             # planned again once the fastest acceleration could have raised the Courant number
             # by SPEEDUP_PER_PLAN, so fluid that speeds up within a frame does not outrun its step
             batch = min(needed, max(1, math.floor(SPEEDUP_PER_PLAN * h / max(accel_max * dt * dt, 1e-300))))
-            for _ in range(batch):
-                if rotating:
-                    self.control.gravity.assign([gravity_in_model(self.gravity_world, self.scene.rotation, self.time)])
-                self.solver.step(self.state, self.next_state, self.control, dt)
-                if self.obstacles is not None:
-                    self.obstacles.enforce(self.state, self.next_state)
-                self.state, self.next_state = self.next_state, self.state
-                self.time += dt
+            self.run_steps(batch, dt)
             substeps += batch
             remaining = 0.0 if batch == needed else remaining - batch * dt
             self._record_steps(dt, batch, limit)
         self._record(frame, substeps)
+
+    def run_steps(self, steps: int, dt: float) -> None:
+        """Runs ``steps`` steps of ``dt`` seconds, with no planning or checks between them: the
+        inner loop of :meth:`advance_frame`, and what benchmarks time. On a GPU each step is a
+        CUDA graph replay, captured the first time."""
+        self.control.dt.fill_(dt)
+        self.control.time.fill_(self.time)
+        for _ in range(steps):
+            if self.capture:
+                key = id(self.state)
+                if key not in self._graphs:
+                    with wp.ScopedCapture(device=self.surface.device) as capture:
+                        self._step()
+                    self._graphs[key] = capture.graph
+                wp.capture_launch(self._graphs[key])
+            else:
+                self._step()
+            self.state, self.next_state = self.next_state, self.state
+        if self.capture and self.solver.replayed(steps, self.state):
+            self._graphs.clear()
+        self.time += steps * dt
+
+    def _step(self) -> None:
+        """One step from ``state`` into ``next_state``: only launches, so it can be captured."""
+        if self.scene.rotation is not None:
+            _launch_turn_gravity(self.gravity_world, self.scene.rotation, self.control, self.surface.device)
+        self.solver.step(self.state, self.next_state, self.control)
+        if self.obstacles is not None:
+            self.obstacles.enforce(self.state, self.next_state)
 
     def _record_steps(self, dt: float, count: int, limit: str) -> None:
         s = self.stats

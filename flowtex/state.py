@@ -48,6 +48,18 @@ class Control:
     Attributes:
         gravity: Gravity in the model's own frame, shape (1,), wp.vec3 [mesh units/s^2]. It
             turns when the model rotates in the world.
+        dt: The step's length, shape (1,), float32 [s].
+        time: Simulated time at the start of the step, shape (1,), float64 [s]; only the
+            turning model reads it.
     """
 
     gravity: wp.array
+    dt: wp.array
+    time: wp.array
+
+    @staticmethod
+    def create(gravity, device, dt: float = 0.0) -> Control:
+        """A control with ``gravity`` (a 3-vector) and step ``dt``, at time 0."""
+        return Control(gravity=wp.array([gravity], dtype=wp.vec3, device=device),
+                       dt=wp.array([dt], dtype=wp.float32, device=device),
+                       time=wp.zeros(1, dtype=wp.float64, device=device))

@@ -103,7 +103,7 @@ def configuration(mesh, count: int, source: Source, device: str, viscosity: floa
 def pairwise_reference(surface, particles, state):
     """Density, pressure and viscous accelerations of the neighbour solver (no artificial viscosity,
     which the field solver does not have)."""
-    solver = SolverNeighbor(surface, particles, artificial_viscosity=0.0)
+    solver = SolverNeighbor(surface, particles, artificial_viscosity=0.0, search="lists")
     solver.find_neighbors(state)
     solver.eval_density(state)
     rho = state.particle_rho.numpy().copy()
@@ -289,9 +289,9 @@ def test_no_fold_pass_without_seams():
 def test_fold_buffer_grows_when_a_step_needs_more_room():
     solver, state = small_solver([0.0])
     solver._allocate_splats(1)
-    control = Control(gravity=wp.array([[0.0, -9.81, 0.0]], dtype=wp.vec3, device="cpu"))
+    control = Control.create((0.0, -9.81, 0.0), "cpu", dt=1e-4)
     out = state.clone()
-    solver.step(state, out, control, 1e-4)
+    solver.step(state, out, control)
     needed = int(solver.splats.fold_count.numpy()[0])
     assert needed > 1
     assert solver._splat_dim() - solver.splats.direct_count >= needed
@@ -300,19 +300,19 @@ def test_fold_buffer_grows_when_a_step_needs_more_room():
 
 def test_checkpoint_continues_bit_for_bit():
     solver, state = small_solver([0.0, 0.002])
-    control = Control(gravity=wp.array([[0.0, -9.81, 0.0]], dtype=wp.vec3, device="cpu"))
+    control = Control.create((0.0, -9.81, 0.0), "cpu", dt=2e-3)
     a, b = state, state.clone()
     for _ in range(3):
-        solver.step(a, b, control, 2e-3)
+        solver.step(a, b, control)
         a, b = b, a
     saved = {name: array.numpy().copy() for name, array in solver.checkpoint_arrays().items()}
     saved_state = a.clone()
-    solver.step(a, b, control, 2e-3)
+    solver.step(a, b, control)
     expected = b.particle_x.numpy().copy()
     fresh, _ = small_solver([0.0, 0.002])
     fresh.restore_arrays(saved)
     out = saved_state.clone()
-    fresh.step(saved_state, out, control, 2e-3)
+    fresh.step(saved_state, out, control)
     assert np.array_equal(out.particle_x.numpy(), expected)
     assert fresh.step_count == solver.step_count
 

@@ -56,8 +56,8 @@ def test_rotation_turns_gravity_in_the_model_frame():
     rotation = Rotation(axis=(0.0, 0.0, 1.0), degrees_per_second=90.0, start=0.0)
     g = gravity_in_model((0.0, -1.0, 0.0), rotation, 1.0)
     # the model turned +90 degrees about z: its own x axis now points up, so world down is model -x
-    assert g == pytest.approx((-1.0, 0.0, 0.0), abs=1e-12)
-    assert gravity_in_model((0.0, -1.0, 0.0), rotation, 0.0) == pytest.approx((0.0, -1.0, 0.0))
+    assert g == pytest.approx((-1.0, 0.0, 0.0), abs=1e-6)
+    assert gravity_in_model((0.0, -1.0, 0.0), rotation, 0.0) == pytest.approx((0.0, -1.0, 0.0), abs=1e-6)
 
 
 def test_default_scene_is_valid():

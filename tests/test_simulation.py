@@ -198,6 +198,9 @@ def test_viscous_scene_with_an_obstacle_runs_both_every_step(device, monkeypatch
         == simulation.passes.index("obstacles") - 1
     assert "rotation" not in simulation.passes
 
+    if device != "cpu":
+        return  # a GPU replays each step as a CUDA graph, with no Python call to count
+
     calls = {"viscosity": 0, "obstacles": 0}
 
     def counted(name, method):

@@ -614,21 +614,28 @@ def fold_across_seams(
     x = particle_x[i]
     p = splats.uv[i]
     g_own = grid.face_metric[face]
+    # the nearest fold into each chart, for up to four charts (the most that meet near a point
+    # of any atlas we have seen); ties go to the lower edge index
+    target = wp.vec4i(-1, -1, -1, -1)
+    nearest_edge = wp.vec4i(-1, -1, -1, -1)
+    nearest_distance = wp.vec4(0.0)
     for e in range(first, last):
         edge = seams.face_edges[e]
         fold = fold_across_edge(grid, seams, edge, island, x, p, g_own, h)
         if fold.face < 0:
             continue
-        target = grid.face_island[fold.face]
-        nearest = bool(True)
-        for e2 in range(first, last):
-            other = seams.face_edges[e2]
-            if other != edge and nearest:
-                rival = fold_across_edge(grid, seams, other, island, x, p, g_own, h)
-                if rival.face >= 0 and grid.face_island[rival.face] == target:
-                    if rival.distance < fold.distance or (rival.distance == fold.distance and other < edge):
-                        nearest = False
-        if nearest:
+        chart = grid.face_island[fold.face]
+        for k in range(4):
+            if target[k] == chart or target[k] < 0:
+                if target[k] < 0 or fold.distance < nearest_distance[k] or (
+                        fold.distance == nearest_distance[k] and edge < nearest_edge[k]):
+                    target[k] = chart
+                    nearest_edge[k] = edge
+                    nearest_distance[k] = fold.distance
+                break
+    for k in range(4):
+        if target[k] >= 0:
+            fold = fold_across_edge(grid, seams, nearest_edge[k], island, x, p, g_own, h)
             # folds past the buffer's end are counted but not kept; the solver then grows it
             slot = wp.atomic_add(splats.fold_count, 0, 1)
             if slot < splats.particle.shape[0] - splats.direct_count:
@@ -1068,32 +1075,50 @@ class SolverField:
         self.fold_total = 0
         self.fold_checks = 0
 
-    def step(self, state_in: State, state_out: State, control: Control, dt: float) -> None:
-        """Advances ``state_in`` by ``dt`` seconds into ``state_out``.
+    def step(self, state_in: State, state_out: State, control: Control) -> None:
+        """Advances ``state_in`` by ``control.dt`` seconds into ``state_out``.
 
         The density check and the fold buffer's growth read device memory on the host; they are
-        left out while a CUDA graph is being captured, so a captured step holds kernels only."""
-        host_checks = not getattr(self.surface.device, "is_capturing", False)
+        left out while a CUDA graph is being captured, so a captured step holds kernels only,
+        and :meth:`replayed` does them after the graph's replays."""
+        capturing = getattr(self.surface.device, "is_capturing", False)
         self.locate_particles(state_in)
         if self.seam_folds is not None:
             self.fold_across_seams(state_in)
         self.splat_density(state_in)
         self.gather_density(state_in)
-        if host_checks and self.check_interval and self.step_count % self.check_interval == 0:
+        if not capturing and self.check_interval and self.step_count % self.check_interval == 0:
             self.check_density(state_in)
         self.splat_pressure(state_in)
         self.gather_pressure(state_in)
         if self.viscous:
             self.splat_viscosity(state_in)
             self.gather_viscosity(state_in)
-        integrate_particles(self.surface, self.particles, state_in, state_out, self.particle_accel, control, dt)
+        integrate_particles(self.surface, self.particles, state_in, state_out, self.particle_accel, control)
+        if capturing:
+            return
         self.step_count += 1
         # on the CPU the count is host memory; on a GPU reading it stalls the stream, so it is read
         # once per density check
         interval = self.check_interval or CHECK_INTERVAL
-        if host_checks and self.seam_folds is not None and (
-                not self.surface.device.is_cuda or self.step_count % interval == 1):
+        if self.seam_folds is not None and (not self.surface.device.is_cuda or self.step_count % interval == 1):
             self._grow_folds_if_full()
+
+    def replayed(self, steps: int, state: State) -> bool:
+        """The host's share of ``steps`` captured steps that just ran, ending in ``state``: the
+        density check when one fell due, and the fold buffer's growth. Returns whether the fold
+        buffer moved (graphs captured before then read the old one)."""
+        interval = self.check_interval or CHECK_INTERVAL
+        due = (self.step_count + steps) // interval > self.step_count // interval
+        self.step_count += steps
+        if due and self.check_interval:
+            self.locate_particles(state)
+            if self.seam_folds is not None:
+                self.fold_across_seams(state)
+            self.splat_density(state)
+            self.gather_density(state)
+            self.check_density(state)
+        return due and self.seam_folds is not None and self._grow_folds_if_full()
 
     def checkpoint_arrays(self) -> dict[str, wp.array]:
         """What carries over from step to step: the last accelerations (they set the next frame's
@@ -1120,16 +1145,19 @@ class SolverField:
         self.splats.uv = wp.zeros(size, dtype=wp.vec2, device=device)
         self.splats.face = wp.zeros(size, dtype=wp.int32, device=device)
 
-    def _grow_folds_if_full(self) -> None:
+    def _grow_folds_if_full(self) -> bool:
         """Makes room for twice the folds the last step needed when it needed more than there was
-        room for (that step ran without the folds that did not fit; the report counts them)."""
+        room for (that step ran without the folds that did not fit; the report counts them).
+        Returns whether it did."""
         needed = int(self.splats.fold_count.numpy()[0])
         capacity = self._splat_dim() - self.splats.direct_count
         self.fold_total += min(needed, capacity)
         self.fold_checks += 1
-        if needed > capacity:
-            self.fold_overflow_seen += needed - capacity
-            self._allocate_splats(2 * needed)
+        if needed <= capacity:
+            return False
+        self.fold_overflow_seen += needed - capacity
+        self._allocate_splats(2 * needed)
+        return True
 
     def diagnostics(self) -> dict:
         """What the report says about this solver.

@@ -26,7 +26,7 @@ def integrate_particles_kernel(
     bary_in: wp.array(dtype=wp.vec3),
     v_in: wp.array(dtype=wp.vec3),
     rho_in: wp.array(dtype=float),
-    dt: float,
+    step_dt: wp.array(dtype=float),
     face_out: wp.array(dtype=wp.int32),
     bary_out: wp.array(dtype=wp.vec3),
     x_out: wp.array(dtype=wp.vec3),
@@ -41,6 +41,7 @@ def integrate_particles_kernel(
     the substrate, taken implicitly so any drag is stable.
     """
     i = wp.tid()
+    dt = step_dt[0]
     face = face_in[i]
     n = face_normal[face]
     b = bary_in[i]
@@ -71,7 +72,6 @@ def integrate_particles(
     state_out: State,
     particle_accel: wp.array,
     control: Control,
-    dt: float,
 ) -> None:
     """Launches :func:`integrate_particles_kernel` over every particle."""
     wp.launch(
@@ -80,7 +80,7 @@ def integrate_particles(
         inputs=[surface.points, surface.faces, surface.face_normal, surface.face_corner_normal, surface.face_bary_grad,
                 surface.face_adjacent,
                 particles.particle_fluid, particles.fluid_drag, control.gravity, particle_accel,
-                state_in.particle_face, state_in.particle_bary, state_in.particle_v, state_in.particle_rho, dt],
+                state_in.particle_face, state_in.particle_bary, state_in.particle_v, state_in.particle_rho, control.dt],
         outputs=[state_out.particle_face, state_out.particle_bary, state_out.particle_x, state_out.particle_v,
                  state_out.particle_rho],
         device=surface.device,

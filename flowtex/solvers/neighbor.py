@@ -12,6 +12,7 @@ import numpy as np
 import warp as wp
 
 from flowtex.particles import ParticleModel
+from flowtex.solvers.cells import SortedCells, SortedCellsArrays, cell_of_point, cell_slot
 from flowtex.solvers.integrate import integrate_particles
 from flowtex.sph import (
     grad_w_spiky,
@@ -43,6 +44,35 @@ def pressure_of(rho: float, fluid: int, fluid_stiffness: wp.array(dtype=float), 
     return fluid_stiffness[fluid] * wp.max(rho - fluid_rest_density[fluid], 0.0)
 
 
+@wp.func
+def counts_as_neighbor(n_i: wp.vec3, n_j: wp.vec3):
+    """Whether two particles' faces look the same way (not the two sides of a thin wall)."""
+    return wp.dot(n_i, n_j) >= FACING_COS
+
+
+@wp.func
+def pressure_pair_accel(x_ij: wp.vec3, v_ij: wp.vec3, p_i: float, p_j: float, rho_i: float, rho_j: float, m_j: float,
+                        sound: float, h: float, spiky_grad: float, artificial_viscosity: float):
+    """One neighbour's pressure acceleration on i, with Monaghan's artificial viscosity when
+    the two approach each other."""
+    r = wp.length(x_ij)
+    grad = grad_w_spiky(x_ij, r, h, spiky_grad)
+    accel = -(m_j * (p_i + p_j) / (2.0 * rho_i * rho_j)) * grad
+    approach = wp.dot(v_ij, x_ij)
+    if approach < 0.0:
+        mu_ij = h * approach / (r * r + 0.01 * h * h)
+        accel += (m_j * artificial_viscosity * sound * mu_ij / (0.5 * (rho_i + rho_j))) * grad
+    return accel
+
+
+@wp.func
+def viscosity_pair_accel(r: float, v_i: wp.vec3, v_j: wp.vec3, n_i: wp.vec3, nu_ij: float, m_j: float, rho_j: float,
+                         h: float, visc_lap: float):
+    """One neighbour's viscous acceleration on i; its velocity is first laid into i's tangent plane."""
+    v_j_tangent = v_j - wp.dot(v_j, n_i) * n_i
+    return (nu_ij * m_j * lap_w_viscosity(r, h, visc_lap) / rho_j) * (v_j_tangent - v_i)
+
+
 @wp.kernel
 def find_neighbors(
     grid: wp.uint64,
@@ -61,7 +91,7 @@ def find_neighbors(
     capacity = neighbor_index.shape[1]
     count = int(0)
     for j in wp.hash_grid_query(grid, x, reach):
-        if j != i and wp.length(x - particle_x[j]) < reach and wp.dot(n, face_normal[particle_face[j]]) >= FACING_COS:
+        if j != i and wp.length(x - particle_x[j]) < reach and counts_as_neighbor(n, face_normal[particle_face[j]]):
             if count < capacity:
                 neighbor_index[i, count] = j
                 count += 1
@@ -140,18 +170,10 @@ def eval_pressure_force(
     accel = wp.vec3(0.0)
     for k in range(neighbor_count[i]):
         j = neighbor_index[i, k]
-        x_ij = x - particle_x[j]
-        r = wp.length(x_ij)
         fluid_j = particle_fluid[j]
-        rho_j = particle_rho[j]
-        grad = grad_w_spiky(x_ij, r, h, spiky_grad)
-        m_j = fluid_mass[fluid_j]
-        accel -= (m_j * (p + particle_pressure[j]) / (2.0 * rho * rho_j)) * grad
-        approach = wp.dot(v - particle_v[j], x_ij)
-        if approach < 0.0:
-            mu_ij = h * approach / (r * r + 0.01 * h * h)
-            sound = 0.5 * (sound_i + fluid_sound_speed[fluid_j])
-            accel += (m_j * artificial_viscosity * sound * mu_ij / (0.5 * (rho + rho_j))) * grad
+        accel += pressure_pair_accel(x - particle_x[j], v - particle_v[j], p, particle_pressure[j], rho,
+                                     particle_rho[j], fluid_mass[fluid_j], 0.5 * (sound_i + fluid_sound_speed[fluid_j]),
+                                     h, spiky_grad, artificial_viscosity)
     particle_accel[i] = accel - wp.dot(accel, n) * n
 
 
@@ -182,74 +204,173 @@ def eval_viscosity_force(
     accel = wp.vec3(0.0)
     for k in range(neighbor_count[i]):
         j = neighbor_index[i, k]
-        lap = lap_w_viscosity(wp.length(x - particle_x[j]), h, visc_lap)
         fluid_j = particle_fluid[j]
-        v_j = particle_v[j]
-        v_j = v_j - wp.dot(v_j, n) * n
-        nu_ij = 0.5 * (nu + fluid_viscosity[fluid_j])
-        accel += (nu_ij * fluid_mass[fluid_j] * lap / particle_rho[j]) * (v_j - v)
+        accel += viscosity_pair_accel(wp.length(x - particle_x[j]), v, particle_v[j], n,
+                                      0.5 * (nu + fluid_viscosity[fluid_j]), fluid_mass[fluid_j], particle_rho[j], h,
+                                      visc_lap)
     particle_accel[i] = particle_accel[i] + accel
 
 
-class SolverNeighbor:
-    """Exact surface SPH with a hash-grid neighbour search.
+@wp.kernel
+def eval_density_sorted(
+    cells: SortedCellsArrays,
+    fluid_mass: wp.array(dtype=float),
+    fluid_stiffness: wp.array(dtype=float),
+    fluid_rest_density: wp.array(dtype=float),
+    h: float,
+    poly6: float,
+    sorted_rho: wp.array(dtype=float),
+    sorted_pressure: wp.array(dtype=float),
+    particle_rho: wp.array(dtype=float),
+):
+    """:func:`eval_density` over the particles in cell order, neighbours read from the 27 cells
+    around each (cells one smoothing length wide)."""
+    k = wp.tid()
+    x = cells.x[k]
+    n = cells.normal[k]
+    fluid = cells.fluid[k]
+    rho = fluid_mass[fluid] * w_poly6(0.0, h, poly6)
+    cell = cell_of_point(x, cells.lower, cells.inv_cell)
+    for offset in range(27):
+        slot = cell_slot(cell + wp.vec3i(offset // 9 - 1, (offset // 3) % 3 - 1, offset % 3 - 1), cells.dims)
+        for j in range(cells.slot_start[slot], cells.slot_end[slot]):
+            # most candidates of the 27 cells lie beyond h: their normals are never read
+            # (nested: a kernel's "and" reads both sides)
+            r = wp.length(x - cells.x[j])
+            if r < h and j != k:
+                if counts_as_neighbor(n, cells.normal[j]):
+                    rho += fluid_mass[cells.fluid[j]] * w_poly6(r, h, poly6)
+    pressure = pressure_of(rho, fluid, fluid_stiffness, fluid_rest_density)
+    sorted_rho[k] = rho
+    sorted_pressure[k] = pressure
+    particle_rho[cells.sorted_particle[k]] = rho
 
-    Each step finds every particle's neighbours once (the grid query is the expensive part on
-    a CPU) and the density, pressure and viscosity passes read that list.
+
+@wp.kernel
+def eval_forces_sorted(
+    cells: SortedCellsArrays,
+    sorted_rho: wp.array(dtype=float),
+    sorted_pressure: wp.array(dtype=float),
+    fluid_mass: wp.array(dtype=float),
+    fluid_sound_speed: wp.array(dtype=float),
+    fluid_viscosity: wp.array(dtype=float),
+    viscous: int,
+    h: float,
+    spiky_grad: float,
+    visc_lap: float,
+    artificial_viscosity: float,
+    particle_accel: wp.array(dtype=wp.vec3),
+):
+    """Pressure and (when ``viscous``) viscous acceleration in one pass over the sorted
+    particles, the pair terms of :func:`eval_pressure_force` and :func:`eval_viscosity_force`;
+    each particle's result is written back in its own place."""
+    k = wp.tid()
+    x = cells.x[k]
+    v = cells.v[k]
+    n = cells.normal[k]
+    fluid = cells.fluid[k]
+    rho = sorted_rho[k]
+    p = sorted_pressure[k]
+    sound_i = fluid_sound_speed[fluid]
+    nu = fluid_viscosity[fluid]
+    pressure_accel = wp.vec3(0.0)
+    viscous_accel = wp.vec3(0.0)
+    cell = cell_of_point(x, cells.lower, cells.inv_cell)
+    for offset in range(27):
+        slot = cell_slot(cell + wp.vec3i(offset // 9 - 1, (offset // 3) % 3 - 1, offset % 3 - 1), cells.dims)
+        for j in range(cells.slot_start[slot], cells.slot_end[slot]):
+            x_ij = x - cells.x[j]
+            if wp.dot(x_ij, x_ij) >= h * h or j == k:
+                continue
+            if not counts_as_neighbor(n, cells.normal[j]):
+                continue
+            fluid_j = cells.fluid[j]
+            m_j = fluid_mass[fluid_j]
+            rho_j = sorted_rho[j]
+            pressure_accel += pressure_pair_accel(x_ij, v - cells.v[j], p, sorted_pressure[j], rho, rho_j, m_j,
+                                                  0.5 * (sound_i + fluid_sound_speed[fluid_j]), h, spiky_grad,
+                                                  artificial_viscosity)
+            if viscous:
+                viscous_accel += viscosity_pair_accel(wp.length(x_ij), v, cells.v[j], n,
+                                                      0.5 * (nu + fluid_viscosity[fluid_j]), m_j, rho_j, h, visc_lap)
+    particle_accel[cells.sorted_particle[k]] = pressure_accel - wp.dot(pressure_accel, n) * n + viscous_accel
+
+
+class SolverNeighbor:
+    """Exact surface SPH over every pair within a smoothing length.
+
+    On the CPU each step reads neighbour lists built from a hash grid, with a skin so one list
+    serves several steps (the grid query is the expensive part there). On a GPU the particles
+    are sorted by cell every step (:class:`~flowtex.solvers.cells.SortedCells`) and the density
+    and force passes read the 27 cells around each particle directly: no lists to write, none to
+    overflow, and every launch capturable in a CUDA graph.
 
     Args:
         surface: The static surface.
         particles: Per-particle and per-fluid constants (mass, stiffness, viscosity, ...).
         artificial_viscosity: Monaghan's alpha, damping only approaching pairs; it keeps an
             inviscid fluid from ringing without a separate viscosity pass.
-        max_neighbors: Starting capacity of each particle's neighbour list; at rest a particle
-            has about 12. On the CPU a list that overflows is doubled and built again; on a GPU
-            neighbours beyond it are dropped and counted in ``neighbor_overflow``.
+        max_neighbors: Starting capacity of each particle's neighbour list on the CPU; at rest a
+            particle has about 12. A list that overflows is doubled and built again.
+        search: "lists" or "cells"; by default cells on a GPU, lists on the CPU.
     """
 
     def __init__(self, surface: Surface, particles: ParticleModel, *, artificial_viscosity: float = 0.02,
-                 max_neighbors: int = 48):
+                 max_neighbors: int = 48, search: str | None = None):
         self.surface = surface
         self.particles = particles
         self.artificial_viscosity = artificial_viscosity
         device = surface.device
         count = particles.particle_count
-        self.neighbor_count = wp.zeros(count, dtype=wp.int32, device=device)
-        self.neighbor_index = wp.zeros((count, max_neighbors), dtype=wp.int32, device=device)
-        self.neighbor_overflow = wp.zeros(1, dtype=wp.int32, device=device)
+        h = particles.smoothing_length
         self.particle_accel = wp.zeros(count, dtype=wp.vec3, device=device)
         self.particle_pressure = wp.zeros(count, dtype=float, device=device)
         self.fluid_sound_speed = wp.array(np.sqrt(particles.host_fluid["stiffness"]), dtype=float, device=device)
-        # a GPU queries the grid faster than the host can check the drift, so it lists every step
-        self.reuse_lists = not device.is_cuda
-        self.neighbor_reach = particles.smoothing_length * (1.0 + (NEIGHBOR_SKIN if self.reuse_lists else 0.0))
-        self.listed_x = wp.zeros(count, dtype=wp.vec3, device=device)
+        search = search or ("cells" if device.is_cuda else "lists")
+        self.sorted_cells = SortedCells(surface, count, h) if search == "cells" else None
+        self.sorted_rho = wp.zeros(count if search == "cells" else 0, dtype=float, device=device)
+        lists = count if search == "lists" else 0
+        self.neighbor_count = wp.zeros(lists, dtype=wp.int32, device=device)
+        self.neighbor_index = wp.zeros((lists, max_neighbors), dtype=wp.int32, device=device)
+        self.neighbor_overflow = wp.zeros(1, dtype=wp.int32, device=device)
+        self.neighbor_reach = h * (1.0 + NEIGHBOR_SKIN)
+        self.listed_x = wp.zeros(lists, dtype=wp.vec3, device=device)
         self.max_drift = wp.zeros(1, dtype=float, device=device)
-        self.grid = surface.hash_grid(self.neighbor_reach)
+        self.grid = surface.hash_grid(self.neighbor_reach) if lists else None
         self.lists_valid = False
         self.list_builds = 0
-        h = particles.smoothing_length
         self._poly6 = poly6_constant(h)
         self._spiky_grad = spiky_gradient_constant(h)
         self._visc_lap = viscosity_laplacian_constant(h)
-        self.passes = ["neighbors", "density", "pressure"]
+        # with sorted cells, pressure and viscosity share one pass over the neighbours
+        self.passes = ["cells" if self.sorted_cells is not None else "neighbors", "density", "pressure"]
         if particles.has_viscosity:
             self.passes.append("viscosity")
         self.passes.append("integrate")
 
-    def step(self, state_in: State, state_out: State, control: Control, dt: float) -> None:
-        """Advances ``state_in`` by ``dt`` seconds into ``state_out``."""
-        if self.lists_are_stale(state_in):
-            self.find_neighbors(state_in)
-        self.eval_density(state_in)
-        self.eval_pressure_force(state_in)
-        if self.particles.has_viscosity:
-            self.eval_viscosity_force(state_in)
-        integrate_particles(self.surface, self.particles, state_in, state_out, self.particle_accel, control, dt)
+    def step(self, state_in: State, state_out: State, control: Control) -> None:
+        """Advances ``state_in`` by ``control.dt`` seconds into ``state_out``."""
+        if self.sorted_cells is not None:
+            self.sort_and_eval_forces(state_in)
+        else:
+            if self.lists_are_stale(state_in):
+                self.find_neighbors(state_in)
+            self.eval_density(state_in)
+            self.eval_pressure_force(state_in)
+            if self.particles.has_viscosity:
+                self.eval_viscosity_force(state_in)
+        integrate_particles(self.surface, self.particles, state_in, state_out, self.particle_accel, control)
+
+    def replayed(self, steps: int, state: State) -> bool:
+        """Captured steps need no host work afterwards and move no buffers."""
+        return False
 
     def diagnostics(self) -> dict:
-        """What the report says about this solver: list builds and neighbours dropped."""
-        return {"neighbor_list_builds": self.list_builds, "neighbor_capacity": self.neighbor_index.shape[1],
+        """What the report says about this solver: how neighbours were found, and any dropped."""
+        if self.sorted_cells is not None:
+            return {"neighbor_search": "cells sorted every step", "neighbor_overflow": 0}
+        return {"neighbor_search": "lists", "neighbor_list_builds": self.list_builds,
+                "neighbor_capacity": self.neighbor_index.shape[1],
                 "neighbor_overflow": int(self.neighbor_overflow.numpy()[0])}
 
     def checkpoint_arrays(self) -> dict[str, wp.array]:
@@ -268,7 +389,7 @@ class SolverNeighbor:
 
     def lists_are_stale(self, state: State) -> bool:
         """Whether some pair may have come within h since the lists were built."""
-        if not (self.reuse_lists and self.lists_valid):
+        if not self.lists_valid:
             return True
         self.max_drift.zero_()
         wp.launch(measure_drift, dim=self.particles.particle_count, inputs=[state.particle_x, self.listed_x],
@@ -279,7 +400,7 @@ class SolverNeighbor:
         s, p = self.surface, self.particles
         self.grid.build(state.particle_x, self.neighbor_reach)
         while True:
-            dropped_before = int(self.neighbor_overflow.numpy()[0]) if self.reuse_lists else 0
+            dropped_before = int(self.neighbor_overflow.numpy()[0])
             wp.launch(
                 find_neighbors,
                 dim=p.particle_count,
@@ -287,18 +408,30 @@ class SolverNeighbor:
                 outputs=[self.neighbor_count, self.neighbor_index, self.neighbor_overflow],
                 device=s.device,
             )
-            # on the CPU a full list is grown and built again at once (crushed or overlapping
-            # fluid); on a GPU that check would stall every step, so drops are only counted
-            if not self.reuse_lists or int(self.neighbor_overflow.numpy()[0]) == dropped_before:
+            # a full list is grown and built again at once (crushed or overlapping fluid)
+            if int(self.neighbor_overflow.numpy()[0]) == dropped_before:
                 break
             capacity = 2 * self.neighbor_index.shape[1]
             self.neighbor_index = wp.zeros((p.particle_count, capacity), dtype=wp.int32, device=s.device)
             # the drops of the attempt just undone do not count: they were never used
             self.neighbor_overflow.assign([dropped_before])
-        if self.reuse_lists:
-            self.listed_x.assign(state.particle_x)
-            self.lists_valid = True
+        self.listed_x.assign(state.particle_x)
+        self.lists_valid = True
         self.list_builds += 1
+
+    def sort_and_eval_forces(self, state: State) -> None:
+        s, p, cells = self.surface, self.particles, self.sorted_cells
+        cells.build(state, p.particle_fluid, s.face_normal)
+        # the sorted copies of density and pressure live beside the sorted particles
+        wp.launch(eval_density_sorted, dim=p.particle_count,
+                  inputs=[cells.arrays, p.fluid_mass, p.fluid_stiffness, p.fluid_rest_density, p.smoothing_length,
+                          self._poly6],
+                  outputs=[self.sorted_rho, self.particle_pressure, state.particle_rho], device=s.device)
+        wp.launch(eval_forces_sorted, dim=p.particle_count,
+                  inputs=[cells.arrays, self.sorted_rho, self.particle_pressure, p.fluid_mass, self.fluid_sound_speed,
+                          p.fluid_viscosity, int(p.has_viscosity), p.smoothing_length, self._spiky_grad,
+                          self._visc_lap, self.artificial_viscosity],
+                  outputs=[self.particle_accel], device=s.device)
 
     def eval_density(self, state: State) -> None:
         s, p = self.surface, self.particles

@@ -1,0 +1,60 @@
+"""The GPU's neighbour search (particles sorted by cell) against the CPU's neighbour lists."""
+
+import numpy as np
+import pytest
+
+from flowtex.particles import seed_particles
+from flowtex.primitives import plane, uv_sphere
+from flowtex.scene import Fluid, Scene
+from flowtex.solvers.cells import SortedCells
+from flowtex.solvers.neighbor import SolverNeighbor
+from flowtex.state import Control
+from flowtex.surface import Surface
+
+
+def moving_particles(mesh, count: int, device="cpu"):
+    surface = Surface.from_mesh(mesh, device=device)
+    scene = Scene(particle_count=count, fluids=[Fluid(name="glaze", viscosity=0.01),
+                                                 Fluid(name="ink", color=(0.0, 0.0, 1.0), stiffness=2.0)])
+    particles, state = seed_particles(surface, scene)
+    velocity = np.random.default_rng(1).normal(size=(particles.particle_count, 3)).astype(np.float32)
+    state.particle_v.assign(0.1 * velocity)
+    return surface, particles, state
+
+
+@pytest.mark.parametrize("mesh", [uv_sphere(), plane(upright=False)], ids=["sphere", "flat plane"])
+def test_sorted_cells_give_the_pairwise_sums_of_the_lists(mesh, device):
+    results = {}
+    for search, on in (("lists", "cpu"), ("cells", device)):
+        surface, particles, state = moving_particles(mesh, 900, on)
+        control = Control.create((0.0, -9.81, 0.0), on, dt=1e-3)
+        solver = SolverNeighbor(surface, particles, search=search)
+        state_in, state_out = state.clone(), state.clone()
+        solver.step(state_in, state_out, control)
+        results[search] = (state_in.particle_rho.numpy(), solver.particle_accel.numpy(), state_out.particle_x.numpy())
+    (rho_lists, accel_lists, x_lists), (rho_cells, accel_cells, x_cells) = results["lists"], results["cells"]
+    # the same pairs summed in another order: equal up to float32 rounding
+    assert np.allclose(rho_cells, rho_lists, rtol=1e-5)
+    assert np.abs(accel_cells - accel_lists).max() <= 1e-5 * np.abs(accel_lists).max()
+    assert np.allclose(x_cells, x_lists, atol=1e-6)
+    assert np.abs(accel_lists).max() > 0.0
+
+
+def test_every_particle_sits_in_the_slot_of_its_cell():
+    surface, particles, state = moving_particles(uv_sphere(), 500)
+    cells = SortedCells(surface, particles.particle_count, particles.smoothing_length)
+    # built twice: the second build must first empty the slots of the first
+    cells.build(state, particles.particle_fluid, surface.face_normal)
+    state.particle_x.assign(state.particle_x.numpy()[::-1] * 0.9)
+    cells.build(state, particles.particle_fluid, surface.face_normal)
+    a = cells.arrays
+    order = a.sorted_particle.numpy()
+    assert sorted(order) == list(range(particles.particle_count))
+    assert np.array_equal(a.x.numpy(), state.particle_x.numpy()[order])
+    dims = np.array([a.dims[0], a.dims[1], a.dims[2]])
+    cell = np.floor((a.x.numpy() - surface.bounds[0]) * a.inv_cell).astype(np.int64) % dims
+    slot = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+    start, end = a.slot_start.numpy(), a.slot_end.numpy()
+    for k, s in enumerate(slot):
+        assert start[s] <= k < end[s]
+    assert (end - start).sum() == particles.particle_count
