@@ -267,25 +267,27 @@ def _version() -> str:
 
 def _describe(mesh, surface, particles, scene, simulation, baker) -> dict:
     fluid = particles.host_fluid
+    # the simulation runs in the surface's units; the report speaks the mesh's
+    unit = surface.stats.length_unit
     return {
         "mesh": {"source": str(mesh.source.absolute()) if mesh.source.is_file() else str(mesh.source), "parts": list(mesh.part_names), "uvs_generated": mesh.uvs_generated,
-                 "notes": list(mesh.notes), **surface.stats.__dict__},
+                 "notes": list(mesh.notes), **surface.stats.in_mesh_units()},
         "scene": {"frames": scene.frames, "fps": scene.fps, "resolution": scene.resolution, "maps": list(scene.maps),
                   "seed": scene.seed, "solver": scene.solver, "gravity": list(scene.gravity),
                   "rotation": scene.rotation.__dict__ if scene.rotation else None,
-                  "obstacles": len(scene.obstacles), "meters_per_unit": particles.meters_per_unit},
+                  "obstacles": len(scene.obstacles), "meters_per_unit": particles.meters_per_unit / unit},
         "particles": {
             "units": "mesh units: spacing, smoothing_length [mesh units], sound_speed [mesh units/s], "
                      "stiffness_k [(mesh units/s)^2], viscosity [mesh units^2/s], drag [1/s]; "
                      "scene.meters_per_unit metres per mesh unit",
             "count": particles.particle_count,
-            "spacing": particles.spacing,
-            "smoothing_length": particles.smoothing_length,
+            "spacing": particles.spacing * unit,
+            "smoothing_length": particles.smoothing_length * unit,
             "fluids": [
-                {"name": f.name, "count": int(fluid["count"][i]), "mass": float(fluid["mass"][i]),
-                 "rest_density": float(fluid["rest_density"][i]), "stiffness_k": float(fluid["stiffness"][i]),
-                 "sound_speed": float(np.sqrt(fluid["stiffness"][i])), "viscosity": float(fluid["viscosity"][i]),
-                 "drag": float(fluid["drag"][i])}
+                {"name": f.name, "count": int(fluid["count"][i]), "mass": float(fluid["mass"][i] * unit**2),
+                 "rest_density": float(fluid["rest_density"][i]), "stiffness_k": float(fluid["stiffness"][i] * unit**2),
+                 "sound_speed": float(np.sqrt(fluid["stiffness"][i]) * unit),
+                 "viscosity": float(fluid["viscosity"][i] * unit**2), "drag": float(fluid["drag"][i])}
                 for i, f in enumerate(scene.fluids)
             ],
         },

@@ -151,10 +151,15 @@ class Obstacles:
         boxes = [o for o in obstacles if o.kind == "box"]
         masks = [o for o in obstacles if o.kind == "mask"]
         data = ObstacleSet()
-        data.sphere_center = wp.array([o.center for o in spheres], dtype=wp.vec3, device=device)
-        data.sphere_radius = wp.array([o.radius for o in spheres], dtype=float, device=device)
-        data.box_lower = wp.array([o.lower for o in boxes], dtype=wp.vec3, device=device)
-        data.box_upper = wp.array([o.upper for o in boxes], dtype=wp.vec3, device=device)
+
+        def points(values) -> wp.array:
+            # the scene gives obstacles in mesh units; the surface is in simulation units
+            return wp.array(surface.simulation_lengths(values).reshape(-1, 3), dtype=wp.vec3, device=device)
+
+        data.sphere_center = points([o.center for o in spheres])
+        data.sphere_radius = wp.array(surface.simulation_lengths([o.radius for o in spheres]), dtype=float, device=device)
+        data.box_lower = points([o.lower for o in boxes])
+        data.box_upper = points([o.upper for o in boxes])
         data.has_mask = int(bool(masks))
         if masks:
             solid = np.zeros((1, 1), dtype=np.float32)

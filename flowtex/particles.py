@@ -38,15 +38,15 @@ class ParticleModel:
         particle_count: N, number of particles.
         fluid_count: F, number of fluids.
         particle_fluid: Fluid index per particle, shape (N,), int32.
-        fluid_mass: Particle mass per fluid, shape (F,), float32 [areal density x mesh units^2].
+        fluid_mass: Particle mass per fluid, shape (F,), float32 [areal density x simulation units^2].
         fluid_rest_density: rho0 per fluid, shape (F,), float32.
-        fluid_stiffness: k of p = k (rho - rho0) per fluid, shape (F,), float32 [(mesh units/s)^2].
-        fluid_viscosity: Kinematic viscosity per fluid, shape (F,), float32 [mesh units^2/s].
+        fluid_stiffness: k of p = k (rho - rho0) per fluid, shape (F,), float32 [(simulation units/s)^2].
+        fluid_viscosity: Kinematic viscosity per fluid, shape (F,), float32 [simulation units^2/s].
         fluid_drag: Substrate drag per fluid, shape (F,), float32 [1/s].
-        smoothing_length: h [mesh units].
-        spacing: Initial particle spacing [mesh units].
+        smoothing_length: h [simulation units] (see surface.py).
+        spacing: Initial particle spacing [simulation units].
         fluid_color_linear: Linear-light RGB per fluid, shape (F, 3), float64 (host).
-        meters_per_unit: Scale used to turn SI inputs into mesh units.
+        meters_per_unit: Metres per simulation unit, which turns SI inputs into simulation units.
     """
 
     particle_count: int
@@ -77,13 +77,16 @@ class ParticleModel:
 
     @property
     def terminal_speed(self) -> float:
-        """Speed scale of the scene [mesh units/s]: how fast the least-dragged fluid runs down a wall."""
+        """Speed scale of the scene [simulation units/s]: how fast the least-dragged fluid runs down a wall."""
         return float(self.host_fluid["terminal_speed"].max())
 
 
 def meters_per_unit(surface: Surface, scene: Scene) -> float:
-    """The scene's scale, or the one that makes the mesh's diagonal one metre."""
-    return scene.meters_per_unit if scene.meters_per_unit is not None else 1.0 / surface.stats.diagonal
+    """Metres per simulation unit: the scene's metres per mesh unit turned into the surface's
+    units, or the scale that makes the mesh's diagonal one metre."""
+    if scene.meters_per_unit is None:
+        return 1.0 / surface.stats.diagonal
+    return scene.meters_per_unit * surface.stats.length_unit
 
 
 def seed_particles(surface: Surface, scene: Scene, *, poisson: bool = True) -> tuple[ParticleModel, State]:
@@ -192,7 +195,7 @@ def seed_particles(surface: Surface, scene: Scene, *, poisson: bool = True) -> t
 
 
 def _fluid_constants(fluids: list[Fluid], gravity: np.ndarray, mpu: float) -> dict[str, np.ndarray]:
-    """SI fluid parameters turned into mesh units, with the default stiffness from the terminal speed."""
+    """SI fluid parameters turned into simulation units, with the default stiffness from the terminal speed."""
     g = max(float(np.linalg.norm(gravity)), 1e-12)
     drag = np.array([f.drag for f in fluids], dtype=np.float64)
     # a fluid without drag falls freely; one second of free fall sets its speed scale
@@ -255,13 +258,16 @@ class _SourceRegion:
         self.surface = surface
         self.source = source
         self.is_top = source.kind == "top"
+        if source.kind == "sphere":
+            self.center = surface.simulation_lengths(source.center)
+            self.radius = surface.simulation_lengths(source.radius)
         if source.kind == "mask":
             self.mask = np.asarray(Image.open(source.image).convert("L"), dtype=np.float32) / 255.0
 
     def contains(self, face: np.ndarray, bary: np.ndarray, points: np.ndarray) -> np.ndarray:
         source = self.source
         if source.kind == "sphere":
-            return np.linalg.norm(points - np.asarray(source.center), axis=1) <= source.radius
+            return np.linalg.norm(points - self.center, axis=1) <= self.radius
         uv = np.einsum("nk,nkd->nd", bary, self.surface.host_face_uvs[face])
         if source.kind == "uv_rect":
             u0, v0, u1, v1 = source.rect

@@ -2,11 +2,21 @@
 
 This plays the part of a Model in Warp's and Newton's simulators. Particles refer to it by face
 index and barycentric coordinates; everything here is read-only during a run.
+
+The surface is stored in simulation units, not the mesh's own: one simulation unit is
+``stats.length_unit`` mesh units, a power of two that makes the bounding-box diagonal 1 to 2
+units long whatever the mesh was modelled in. The SPH constants (``4 / (pi h^8)``
+and the like) then stay far inside float32's range for a mesh of any size, and because the scale
+is a power of two the conversion is exact: a mesh and its copy scaled by 2^k simulate bit for bit
+alike. Scene positions and radii, given in mesh units, are converted once where they become
+device data (:meth:`Surface.simulation_lengths`); ``particles.meters_per_unit`` converts the scale.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,7 +37,11 @@ DEGENERATE_AREA_FRACTION = 1.0e-12
 
 @dataclass(frozen=True)
 class SurfaceStats:
-    """Counts that describe the topology, reported with every bake."""
+    """Counts that describe the topology, reported with every bake.
+
+    ``area`` [simulation units^2] and ``diagonal`` (of the bounding box) [simulation units] are
+    in the simulation's units; ``length_unit`` is how many mesh units one of those is.
+    """
 
     face_count: int
     point_count: int
@@ -38,15 +52,24 @@ class SurfaceStats:
     component_count: int
     area: float
     diagonal: float
+    length_unit: float
+
+    def in_mesh_units(self) -> dict:
+        """The statistics as reported: the area and diagonal in the mesh's own units."""
+        return {**dataclasses.asdict(self), "area": self.area * self.length_unit**2,
+                "diagonal": self.diagonal * self.length_unit}
 
 
 @dataclass(frozen=True, eq=False)
 class Surface:
     """A triangle mesh with the per-face geometry and adjacency that surface SPH needs.
 
+    Lengths are in simulation units (see the module's docstring): ``stats.length_unit`` mesh
+    units each.
+
     Attributes:
         device: The Warp device every array lives on.
-        points: Welded vertex positions, shape (V,), wp.vec3 [mesh units].
+        points: Welded vertex positions, shape (V,), wp.vec3 [simulation units].
         faces: Vertex indices per face, shape (F,), wp.vec3i.
         face_normal: Unit normal per face, shape (F,), wp.vec3; zero for degenerate faces.
         face_corner_normal: Smoothed normal at each corner of each face, shape (F, 3), wp.vec3:
@@ -55,17 +78,17 @@ class Surface:
             the smooth surface's normal, so forces that depend on the normal (gravity's share
             along the surface) vary smoothly from face to face instead of in steps.
         face_bary_grad: Per face, rows are the surface gradients of the three barycentric
-            coordinates, shape (F,), wp.mat33 [1/mesh units]. ``face_bary_grad[f] @ d`` turns a
+            coordinates, shape (F,), wp.mat33 [1/simulation units]. ``face_bary_grad[f] @ d`` turns a
             tangent displacement d into the change of barycentrics.
         face_adjacent: Per face and corner k, the face across the edge opposite corner k, or -1
             where that edge is an open border (a wall), shape (F,), wp.vec3i. Seams in UV are
             not borders: adjacency is topological, over welded positions.
         face_jacobian: Per face the Jacobian J = [dP/du dP/dv] of the bake UV map, shape (F,),
-            mat32 [mesh units per UV unit]; zero where the UV triangle is degenerate.
+            mat32 [simulation units per UV unit]; zero where the UV triangle is degenerate.
         face_metric: Per face the metric G = J^T J, shape (F,), wp.mat22.
-        face_area: Area per face, shape (F,), float32 [mesh units^2].
-        stats: Topology counts.
-        bounds: (lower, upper) corners of the bounding box, each shape (3,), float64.
+        face_area: Area per face, shape (F,), float32 [simulation units^2].
+        stats: Topology counts, the area and diagonal, and the length unit.
+        bounds: (lower, upper) corners of the bounding box, each shape (3,), float64 [simulation units].
     """
 
     device: wp.context.Device
@@ -92,7 +115,8 @@ class Surface:
     def from_mesh(mesh: MeshData, *, device=None) -> Surface:
         """Builds the surface of ``mesh`` on ``device`` (default: Warp's current device)."""
         device = wp.get_device(device)
-        points = np.asarray(mesh.points, dtype=np.float64)
+        length_unit = simulation_length_unit(np.asarray(mesh.points, dtype=np.float64))
+        points = np.asarray(mesh.points, dtype=np.float64) / length_unit
         faces = np.asarray(mesh.faces, dtype=np.int64)
         corners = points[faces]
         edge1 = corners[:, 1] - corners[:, 0]
@@ -120,6 +144,7 @@ class Surface:
             component_count=_component_count(adjacent, degenerate),
             area=float(0.5 * double_area.sum()),
             diagonal=diagonal,
+            length_unit=length_unit,
         )
         return Surface(
             device=device,
@@ -142,6 +167,11 @@ class Surface:
             host_face_uvs=np.asarray(mesh.face_uvs, dtype=np.float64),
         )
 
+    def simulation_lengths(self, values):
+        """Positions or lengths given in mesh units (a scene's obstacles and sources), in
+        simulation units, as float64; ``values`` is a number or a sequence of them."""
+        return np.asarray(values, dtype=np.float64) / self.stats.length_unit
+
     def hash_grid(self, cell: float) -> wp.HashGrid:
         """A hash grid with one bucket per cell of width ``cell`` over the bounding box (at most
         128 a side): fewer buckets would fold distant cells onto the same one, and every query
@@ -154,6 +184,17 @@ class Surface:
     def walkable_faces(self) -> np.ndarray:
         """Indices of the faces that can carry fluid (non-degenerate), shape (W,), int64."""
         return np.flatnonzero(np.any(self.host_face_normal != 0.0, axis=1))
+
+
+def simulation_length_unit(points: np.ndarray) -> float:
+    """Mesh units per simulation unit for ``points`` (V, 3): the largest power of two not above
+    their bounding-box diagonal, so the mesh is 1 to 2 units across; 1 for a mesh of no extent
+    (which is refused later, not here)."""
+    diagonal = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0))) if len(points) else 0.0
+    if not (diagonal > 0.0 and math.isfinite(diagonal)):
+        return 1.0
+    # frexp splits the diagonal exactly into m 2^e with 1/2 <= m < 1
+    return math.ldexp(1.0, math.frexp(diagonal)[1] - 1)
 
 
 def _face_adjacency(faces: np.ndarray, degenerate: np.ndarray) -> tuple[np.ndarray, dict]:

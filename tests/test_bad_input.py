@@ -8,7 +8,9 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
+from PIL import Image
 
 from flowtex import budget
 from flowtex.budget import check_memory, estimate_bake_memory, uv_covered_fraction
@@ -127,18 +129,47 @@ def test_read_only_output_folder_exits_2(tmp_path, capsys):
     assert "cannot write to the output folder" in capsys.readouterr().err
 
 
-@pytest.mark.xfail(strict=True, reason="flowtex/simulation.py advance_frame: the stable time step is NaN when the "
-                   "SPH constants (4 / (pi h^8), ...) overflow float32 for very small or very large meshes")
-@pytest.mark.parametrize("radius", [1e-6, 1e12])
-def test_mesh_of_any_size_bakes_or_says_why(tmp_path, radius):
+SIZE_SCENE = Scene(frames=3, resolution=32, particle_count=100, maps=("color", "stain", "wetness", "flow"))
+
+
+def bake_sphere(out_dir, radius: float) -> tuple[dict, dict[str, np.ndarray]]:
+    """The report and every image (by file name) of SIZE_SCENE baked on a UV sphere of ``radius``."""
     from flowtex.bake import bake
     from flowtex.primitives import uv_sphere
 
-    try:
-        bake(uv_sphere(radius=radius), Scene(frames=3, resolution=32, particle_count=100), out_dir=tmp_path,
-             device="cpu")
-    except FlowtexError:
-        pass
+    result = bake(uv_sphere(radius=radius), SIZE_SCENE, out_dir=out_dir, device="cpu")
+    assert result.report["status"] == "finished"
+    return result.report, {path.name: np.asarray(Image.open(path), dtype=np.int16) for path in result.files}
+
+
+@pytest.fixture(scope="module")
+def unit_sphere_bake(tmp_path_factory):
+    return bake_sphere(tmp_path_factory.mktemp("unit"), 1.0)
+
+
+# SPH constants such as 4 / (pi h^8) overflowed float32 for such meshes (a NaN time step) until
+# the simulation ran in units of the mesh's size. By default the mesh is 1 m across whatever
+# its units, so every size is the same flow and bakes the same images.
+@pytest.mark.parametrize("radius", [1e-6, 1e12])
+def test_mesh_of_any_size_bakes_the_images_of_the_same_mesh_at_unit_size(tmp_path, unit_sphere_bake, radius):
+    unit_report, unit_images = unit_sphere_bake
+    report, images = bake_sphere(tmp_path, radius)
+    assert images.keys() == unit_images.keys()
+    for name, image in images.items():
+        # float32 rounding of other coordinates may move a texel by one level (measured: none)
+        assert np.abs(image - unit_images[name]).max() <= 1, name
+    # the report keeps to the mesh's units
+    assert report["steps"]["steps"] == unit_report["steps"]["steps"]
+    assert report["mesh"]["diagonal"] == pytest.approx(radius * unit_report["mesh"]["diagonal"])
+    assert report["particles"]["smoothing_length"] == pytest.approx(radius * unit_report["particles"]["smoothing_length"])
+    assert report["scene"]["meters_per_unit"] == pytest.approx(unit_report["scene"]["meters_per_unit"] / radius)
+
+
+def test_mesh_scaled_by_a_power_of_two_bakes_bit_for_bit_alike(tmp_path, unit_sphere_bake):
+    # the simulation's unit is a power of two of the mesh's, so rescaling by one rounds nothing
+    _, images = bake_sphere(tmp_path, 2.0**-20)
+    for name, image in images.items():
+        np.testing.assert_array_equal(image, unit_sphere_bake[1][name], err_msg=name)
 
 
 # ---------------------------------------------------------------- meshes that still bake, with a note

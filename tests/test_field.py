@@ -173,7 +173,7 @@ def test_fields_converge_to_pairwise_sums_on_a_sphere_away_from_the_poles(device
     mesh = uv_sphere(segments=32, rings=16)
     surface, particles, state = configuration(mesh, 1000, Source(kind="sphere", center=(0.0, 0.0, 0.0), radius=2.0), device)
     reference = pairwise_reference(surface, particles, state)
-    away_from_poles = np.abs(state.particle_x.numpy()[:, 1]) < 0.7
+    away_from_poles = np.abs(state.particle_x.numpy()[:, 1] * surface.stats.length_unit) < 0.7  # mesh units
     table = {r: errors(reference, field_values(surface, particles, state, r), away_from_poles) for r in (64, 128, 256)}
     # measured: density 4.1%, 1.0%, 0.23%; pressure 32%, 6.6%, 1.7%; viscosity 5.0%, 1.7%, 0.6%
     assert_converges(table, small=(0.006, 0.04, 0.015))
@@ -229,7 +229,7 @@ def test_fold_carries_fluid_across_a_sphere_meridian(device):
     poles: each triangle of a pole's fan has a UV apex of its own, with gaps between them.)"""
     surface, particles, state = configuration(uv_sphere(), 800, Source(kind="sphere", center=(0.0, 0.0, 0.0), radius=2.0), device)
     reference = pairwise_reference(surface, particles, state)[0]
-    away_from_poles = np.abs(state.particle_x.numpy()[:, 1]) < 0.7
+    away_from_poles = np.abs(state.particle_x.numpy()[:, 1] * surface.stats.length_unit) < 0.7  # mesh units
     folded, interior = near_seam_density_error(surface, particles, state, reference, True, 256, away_from_poles)
     unfolded, _ = near_seam_density_error(surface, particles, state, reference, False, 256, away_from_poles)
     # measured: 7% without the fold, 0.2% with it, as in the interior

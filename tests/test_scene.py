@@ -70,7 +70,9 @@ def start_positions(scene: Scene, mesh):
 
     surface = Surface.from_mesh(mesh, device="cpu")
     model, state = seed_particles(surface, scene)
-    return model, state.particle_x.numpy(), state.particle_face.numpy(), state.particle_bary.numpy()
+    # positions in mesh units, as the scenes give their sources and obstacles
+    x = state.particle_x.numpy() * surface.stats.length_unit
+    return model, x, state.particle_face.numpy(), state.particle_bary.numpy()
 
 
 def test_fluid_starts_inside_its_sphere_source():

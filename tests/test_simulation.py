@@ -44,6 +44,12 @@ def host_state(simulation: Simulation) -> dict[str, np.ndarray]:
     return {name: array.numpy().copy() for name, array in zip(names, state.arrays())}
 
 
+def mesh_positions(simulation: Simulation) -> np.ndarray:
+    """Particle positions in the mesh's own units, which the scenes here speak (the simulation
+    runs in the surface's units)."""
+    return simulation.state.particle_x.numpy() * simulation.surface.stats.length_unit
+
+
 def assert_particles_on_surface(simulation: Simulation) -> None:
     """The NaN sweep, and the State invariants: a walkable face, barycentrics in [0, 1] summing
     to one, x at those barycentrics, v in the face's plane."""
@@ -75,14 +81,14 @@ def released_on_sphere(device: str):
     surface = Surface.from_mesh(uv_sphere(1.0), device=device)
     scene = small_scene(particle_count=400, frames=POOLING_FRAMES)
     simulation = start(surface, scene)
-    start_x = simulation.state.particle_x.numpy().copy()
+    start_x = mesh_positions(simulation)
     return run_frames(simulation, POOLING_FRAMES), start_x
 
 
 def test_fluid_released_on_a_sphere_pools_at_the_bottom(device):
     simulation, start_x = released_on_sphere(device)
     scene, particles = simulation.scene, simulation.particles
-    x = simulation.state.particle_x.numpy()
+    x = mesh_positions(simulation)
     speed = np.linalg.norm(simulation.state.particle_v.numpy(), axis=1)
 
     assert start_x[:, 1].mean() > 0.8
@@ -93,7 +99,7 @@ def test_fluid_released_on_a_sphere_pools_at_the_bottom(device):
     # y = -(1 - 2 coverage) r = -0.76 r. Allow two spacings for the ragged free edge
     # (measured: highest particle at y = -0.79 r, the pool a little compressed).
     rim = -(1.0 - 2.0 * scene.coverage)
-    assert x[:, 1].max() < rim + 2.0 * particles.spacing
+    assert x[:, 1].max() < rim + 2.0 * particles.spacing * simulation.surface.stats.length_unit
     # settled: far slower than the speed at which paint runs down a wall (measured: 1.4%)
     terminal_speed = float(particles.host_fluid["terminal_speed"][0])
     assert speed.mean() < 0.05 * terminal_speed
@@ -133,7 +139,7 @@ def test_fluid_running_down_an_open_box_collects_on_its_rim_without_falling_off(
     assert surface.stats.border_edge_count == 8
     scene = small_scene(fluids=[Fluid(source=Source(kind="sphere", center=(1.0, 0.5, 0.0), radius=0.5))])
     simulation = run_frames(start(surface, scene), 36)
-    x = simulation.state.particle_x.numpy()
+    x = mesh_positions(simulation)
 
     assert simulation.stats.lost_particles == 0
     assert_particles_on_surface(simulation)
@@ -153,7 +159,7 @@ def test_fluid_on_a_slanted_open_border_runs_along_it_into_the_low_corner_and_se
     scene = small_scene(particle_count=100,
                         fluids=[Fluid(source=Source(kind="sphere", center=tuple(rotation @ [0.3, 0.2, 0.0]), radius=0.1))])
     simulation = run_frames(start(surface, scene), 60)
-    x = simulation.state.particle_x.numpy() @ rotation
+    x = mesh_positions(simulation) @ rotation
     speed = np.linalg.norm(simulation.state.particle_v.numpy(), axis=1)
 
     assert simulation.stats.lost_particles == 0
@@ -223,21 +229,23 @@ def test_turning_model_adds_the_rotation_pass(device):
 # --- obstacles ---------------------------------------------------------------------------------
 
 
-def test_fluid_poured_onto_an_obstacle_flows_around_it_without_entering(device):
-    # upright unit square in XY; a disc of radius 0.15 at its centre, paint in a disc above it
-    surface = Surface.from_mesh(plane(1.0, 32), device=device)
-    radius = 0.15
-    scene = small_scene(fluids=[Fluid(source=Source(kind="sphere", center=(0.0, 0.3, 0.0), radius=0.12))],
+# the scene's positions are in mesh units whatever the mesh's size (the simulation's are not)
+@pytest.mark.parametrize("size", [1.0, 1.0e4])
+def test_fluid_poured_onto_an_obstacle_flows_around_it_without_entering(device, size):
+    # upright square in XY; a disc of radius 0.15 at its centre, paint in a disc above it
+    surface = Surface.from_mesh(plane(size, 32), device=device)
+    radius = 0.15 * size
+    scene = small_scene(fluids=[Fluid(source=Source(kind="sphere", center=(0.0, 0.3 * size, 0.0), radius=0.12 * size))],
                         obstacles=[Obstacle(kind="sphere", center=(0.0, 0.0, 0.0), radius=radius)])
     simulation = start(surface, scene)
     closest = []
-    run_frames(simulation, 30, lambda s: closest.append(np.linalg.norm(s.state.particle_x.numpy(), axis=1).min()))
+    run_frames(simulation, 30, lambda s: closest.append(np.linalg.norm(mesh_positions(s), axis=1).min()))
 
     # never inside, to float32 rounding of the positions
     assert min(closest) >= radius * (1.0 - 1e-5)
     # ... and not because it stayed away: it slid along the outline and passed below it
-    assert min(closest) < radius + simulation.particles.spacing
-    assert np.mean(simulation.state.particle_x.numpy()[:, 1] < -radius) > 0.5
+    assert min(closest) < radius + simulation.particles.spacing * surface.stats.length_unit
+    assert np.mean(mesh_positions(simulation)[:, 1] < -radius) > 0.5
     assert simulation.stats.lost_particles == 0
 
 
@@ -250,7 +258,7 @@ def test_fluid_whose_source_overlaps_an_obstacle_is_not_held_inside_it(device):
                         obstacles=[Obstacle(kind="sphere", center=tuple(center), radius=radius)])
     simulation = run_frames(start(surface, scene), 12)
 
-    inside = np.linalg.norm(simulation.state.particle_x.numpy() - center, axis=1) < radius
+    inside = np.linalg.norm(mesh_positions(simulation) - center, axis=1) < radius
     assert inside.sum() == 0
 
 
@@ -272,16 +280,17 @@ def test_motion_on_a_sphere_modelled_in_millimetres_is_the_same_up_to_scale(devi
     metre = Surface.from_mesh(uv_sphere(1.0), device=device)
     millimetre = Surface.from_mesh(uv_sphere(1000.0), device=device)
     small, large = start(metre, small_scene()), start(millimetre, small_scene())
-    start_x = small.state.particle_x.numpy().copy()
-    np.testing.assert_allclose(large.state.particle_x.numpy() / 1000.0, start_x, atol=1e-6)
+    start_x = mesh_positions(small)
+    np.testing.assert_allclose(mesh_positions(large) / 1000.0, start_x, atol=1e-6)
 
     run_frames(small, 12)
     run_frames(large, 12)
 
     # half a second of running down the sphere: most particles moved a tenth of the radius
-    assert np.median(np.linalg.norm(small.state.particle_x.numpy() - start_x, axis=1)) > 0.1
+    assert np.median(np.linalg.norm(mesh_positions(small) - start_x, axis=1)) > 0.1
     # the same substeps, and the same particle paths (measured: 1e-6 of the radius apart)
     assert large.stats.substeps_per_frame == small.stats.substeps_per_frame
-    np.testing.assert_allclose(large.state.particle_x.numpy() / 1000.0, small.state.particle_x.numpy(), atol=1e-4)
-    np.testing.assert_allclose(large.state.particle_v.numpy() / 1000.0, small.state.particle_v.numpy(), atol=1e-3)
+    np.testing.assert_allclose(mesh_positions(large) / 1000.0, mesh_positions(small), atol=1e-4)
+    velocity_large, velocity_small = (s.state.particle_v.numpy() * s.surface.stats.length_unit for s in (large, small))
+    np.testing.assert_allclose(velocity_large / 1000.0, velocity_small, atol=1e-3)
     np.testing.assert_array_equal(large.state.particle_face.numpy(), small.state.particle_face.numpy())

@@ -548,7 +548,7 @@ def test_particles_in_one_face_for_thousands_of_steps_stay_on_it(device):
     assert simulation.stats.steps > 7000
     np.testing.assert_allclose(state["particle_bary"].sum(axis=1), 1.0, atol=1e-5)
     # x on the square's plane z = 10, to float32 rounding there
-    np.testing.assert_allclose(state["particle_x"][:, 2], 10.0, atol=1e-5)
+    np.testing.assert_allclose(state["particle_x"][:, 2] * simulation.surface.stats.length_unit, 10.0, atol=1e-5)
 
 
 # --- seeding -----------------------------------------------------------------------------------

@@ -133,6 +133,11 @@ def sphere_surface(segments: int, rings: int, device: str) -> Surface:
     return Surface.from_mesh(uv_sphere(1.0, segments=segments, rings=rings), device=device)
 
 
+def sphere_radius(surface: Surface) -> float:
+    """The radius r of a sphere_surface in the surface's own (simulation) units."""
+    return 1.0 / surface.stats.length_unit
+
+
 @functools.cache
 def shared_surface(folder, name: str, device: str) -> Surface:
     return Surface.from_mesh(load_mesh(folder / name), device=device)
@@ -153,7 +158,7 @@ SPHERE_STARTS = [
     (74.0, 157.0, 12.0),
     (139.0, 305.0, -152.0),
 ]
-# One revolution of a unit circle in steps much shorter than the faces (about 0.1 across on the
+# One revolution of a great circle in steps much shorter than the faces (about 0.1 across on the
 # 64 x 32 sphere), so each path crosses a few hundred edges.
 REVOLUTION_STEPS = 1256
 # Measured on the 64 x 32 sphere with SPHERE_STARTS: at most 0.027 r off the great circle's
@@ -203,7 +208,8 @@ def sphere_starts(surface: Surface):
 
 def walk_one_revolution(surface: Surface) -> Path:
     face, bary, velocity = sphere_starts(surface)
-    return walk_paths(surface, face, bary, velocity, 2.0 * np.pi / REVOLUTION_STEPS, REVOLUTION_STEPS)
+    dt = 2.0 * np.pi * sphere_radius(surface) / REVOLUTION_STEPS
+    return walk_paths(surface, face, bary, velocity, dt, REVOLUTION_STEPS)
 
 
 def great_circle_deviation(path: Path) -> np.ndarray:
@@ -225,9 +231,10 @@ def test_free_particle_on_a_sphere_keeps_its_speed_and_follows_a_great_circle(de
 
     speed = np.linalg.norm(path.v, axis=-1)
     np.testing.assert_allclose(speed, 1.0, rtol=1e-5)
-    assert great_circle_deviation(path).max() < GREAT_CIRCLE_DEVIATION_64
+    radius = sphere_radius(surface)
+    assert great_circle_deviation(path).max() < GREAT_CIRCLE_DEVIATION_64 * radius
     # after 2 pi r of travel it is back where it started
-    assert np.linalg.norm(path.x[:, -1] - path.x0, axis=1).max() < RETURN_DISTANCE_64
+    assert np.linalg.norm(path.x[:, -1] - path.x0, axis=1).max() < RETURN_DISTANCE_64 * radius
 
 
 def test_great_circle_deviation_shrinks_on_a_finer_sphere(device):

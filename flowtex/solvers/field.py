@@ -114,7 +114,7 @@ class FieldGrid:
             texel_normal: the normal of that face, shape (R, R), wp.vec3.
             face_texel_uv: each face corner in texel coordinates, shape (F, 3), wp.vec2.
             face_jacobian: J = dP/d(x, y) per face in texel coordinates, shape (F,), mat32
-            [mesh units per texel]. face_metric: G = J^T J, shape (F,), wp.mat22.
+            [simulation units per texel]. face_metric: G = J^T J, shape (F,), wp.mat22.
             face_island: chart of each face, shape (F,), int32; -1 for faces without UV area.
             face_footprint: radius, in h, of the metric ellipse of texels a splat from each face
             visits, shape (F,), float32 (1 with the metric distance).
