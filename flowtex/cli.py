@@ -138,16 +138,26 @@ def run_bake(args: argparse.Namespace) -> int:
 
     scene = scene_from_args(args)
     out = args.out if args.out is not None else Path(f"{args.mesh.stem}_flowtex")
-    say = (lambda text: None) if args.quiet else (lambda text: print(text, file=sys.stderr))
     bar = None
-    if not args.quiet:
-        from tqdm import tqdm
 
-        bar = tqdm(total=scene.frames, unit="frame", desc="baking", file=sys.stderr, dynamic_ncols=True)
+    def say(text: str) -> None:
+        if args.quiet:
+            return
+        if bar is None:
+            print(text, file=sys.stderr)
+        else:
+            bar.write(text, file=sys.stderr)  # clears the bar, prints the line, draws the bar again
 
     def progress(done: int, total: int) -> None:
-        if bar is not None:
-            bar.update(done - bar.n)
+        nonlocal bar
+        if args.quiet:
+            return
+        if bar is None:
+            from tqdm import tqdm
+
+            # made at the first frame, after the notes about the input, so they print on lines of their own
+            bar = tqdm(total=total, unit="frame", desc="baking", file=sys.stderr, dynamic_ncols=True)
+        bar.update(done - bar.n)
 
     try:
         result = bake(args.mesh, scene, out_dir=out, device=args.device, progress=progress,

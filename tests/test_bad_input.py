@@ -198,8 +198,7 @@ def test_flawed_mesh_bakes_with_a_note(tmp_path, capsys, case):
     path.write_text(content)
     out = tmp_path / "out"
     assert main(["bake", str(path), "-o", str(out), *FAST]) == 0
-    # the progress bar is drawn on the line the first note goes to
-    notes = [line.partition("note: ")[2] for line in capsys.readouterr().err.splitlines() if "note: " in line]
+    notes = [line.removeprefix("note: ") for line in capsys.readouterr().err.splitlines() if line.startswith("note: ")]
     assert any(expected in note for note in notes), notes
     report = json.loads((out / "report.json").read_text())
     assert report["status"] == "finished" and report["errors"]["particles_lost"] == 0

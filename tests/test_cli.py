@@ -96,3 +96,43 @@ def test_preview_command_renders_a_finished_bake(tmp_path, shared_meshes):
     assert main(["preview", str(out), "--views", "2", "--size", "64", "--device", "cpu"]) == 0
     assert {p.name for p in out.glob("preview_*.png")} == {"preview_0.png", "preview_1.png"}
     assert main(["preview", str(tmp_path / "nothing-here")]) == 2
+
+
+# a square without UVs: the bake notes that it unwrapped one
+SQUARE_WITHOUT_UVS = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n"
+LOUD = ["-n", "2", "-r", "32", "-p", "60", "--device", "cpu"]
+
+
+def stderr_lines(stderr: str) -> list[str]:
+    """Lines as a terminal shows them: the progress bar redraws itself after a carriage return."""
+    return [line.rpartition("\r")[2] for line in stderr.splitlines()]
+
+
+def test_notes_print_on_lines_of_their_own_before_the_progress_bar(tmp_path, capsys):
+    mesh = tmp_path / "square.obj"
+    mesh.write_text(SQUARE_WITHOUT_UVS)
+    assert main(["bake", str(mesh), "-o", str(tmp_path / "out"), *LOUD]) == 0
+    stderr = capsys.readouterr().err
+
+    (note,) = [line for line in stderr_lines(stderr) if "unwrapped with xatlas" in line]
+    assert note.startswith("note: square.obj has no UVs: unwrapped with xatlas")
+    assert stderr.index(note) < stderr.index("baking"), "the bar starts after the notes"
+    assert "2/2" in stderr, "the bar counts the frames"
+
+
+def test_error_mid_bake_prints_on_a_line_of_its_own_after_the_bar(tmp_path, capsys, monkeypatch):
+    from flowtex.errors import FlowtexError
+    from flowtex.simulation import Simulation
+
+    def fail(self, frame):
+        raise FlowtexError("simulated failure")
+
+    # frame 1 is the starting state, so the bar is up when frame 2 fails
+    monkeypatch.setattr(Simulation, "advance_frame", fail)
+    mesh = tmp_path / "square.obj"
+    mesh.write_text(SQUARE_WITHOUT_UVS)
+    assert main(["bake", str(mesh), "-o", str(tmp_path / "out"), *LOUD]) == 2
+    stderr = capsys.readouterr().err
+
+    assert "baking" in stderr
+    assert stderr_lines(stderr)[-1] == "flowtex: error: simulated failure"
