@@ -104,7 +104,8 @@ def enforce_obstacles(
     """Sends a particle that stepped into a solid back to where it was, without the velocity
     that took it in."""
     i = wp.tid()
-    outward = solid_outward_normal(obstacles, face_jacobian, particle_x[i], particle_face[i], particle_bary[i])
+    after = particle_x[i]
+    outward = solid_outward_normal(obstacles, face_jacobian, after, particle_face[i], particle_bary[i])
     if wp.length(outward) == 0.0:
         return
     face = face_before[i]
@@ -117,7 +118,18 @@ def enforce_obstacles(
         outward = wp.normalize(outward)
     v = particle_v[i]
     v = v - wp.dot(v, n) * n
+    # slide along the outline: only the part into the solid goes
     v = v - wp.min(wp.dot(v, outward), 0.0) * outward
+    # Near a box's corner the side nearest to where the step ended need not be the side the step
+    # went in through: the step then runs parallel to that side or out of it, the line above
+    # takes nothing, and the velocity that carried the particle in would grow under gravity
+    # step after step while the particle stays put. Then the velocity along the rejected step
+    # goes too.
+    rejected = after - before
+    rejected = rejected - wp.dot(rejected, n) * n
+    if wp.dot(rejected, outward) >= 0.0 and wp.length(rejected) > 0.0:
+        along = wp.normalize(rejected)
+        v = v - wp.max(wp.dot(v, along), 0.0) * along
     particle_face[i] = face
     particle_bary[i] = bary_before[i]
     particle_x[i] = before

@@ -262,6 +262,32 @@ def test_fluid_whose_source_overlaps_an_obstacle_is_not_held_inside_it(device):
     assert inside.sum() == 0
 
 
+def test_particle_falling_onto_a_box_corner_stops_without_gaining_energy(device):
+    # one frictionless particle 0.02 above a box's top, 1e-4 inside its left side: where its
+    # steps end the left side is nearer than the top, so the normal there takes nothing from
+    # the falling velocity
+    surface = Surface.from_mesh(plane(1.0, 16), device=device)
+    source = Source(kind="sphere", center=(0.0, 0.3, 0.0), radius=0.05)
+    scene = small_scene(particle_count=1, fluids=[Fluid(drag=0.0, source=source)])
+    particles, state = seed_particles(surface, scene)
+    x0 = state.particle_x.numpy()[0] * surface.stats.length_unit
+    top = x0[1] - 0.02
+    box = Obstacle(kind="box", lower=(x0[0] - 1e-4, top - 0.3, -1.0), upper=(x0[0] + 0.3, top, 1.0))
+    simulation = Simulation(surface, particles, state, dataclasses.replace(scene, obstacles=[box]))
+    g = float(np.linalg.norm(simulation.gravity_world))
+    drop = 0.02 / surface.stats.length_unit  # [simulation units], as the velocities are
+    speeds = []
+    run_frames(simulation, 24, lambda s: speeds.append(float(np.linalg.norm(s.state.particle_v.numpy()[0]))))
+
+    # it stopped on the box: the kinetic energy never exceeds what the drop gave it (2% for the
+    # steps' rounding), where it grew as g t when the corner kept the falling velocity (measured:
+    # at most 0.58 of the drop's speed 0.74 at a frame's end, then 0; it was 13.9 after 1 s)
+    assert max(speeds) ** 2 / 2.0 <= 1.02 * g * drop
+    assert speeds[-1] < 0.1 * np.sqrt(2.0 * g * drop)
+    x = mesh_positions(simulation)[0]
+    assert top <= x[1] < top + 0.01 and x[0] > box.lower[0]
+
+
 # --- determinism and units ---------------------------------------------------------------------
 
 
