@@ -34,7 +34,7 @@ def integrate_particles_kernel(
     rho_out: wp.array(dtype=float),
 ):
     """Symplectic Euler on the surface: :math:`v \\leftarrow (v + \\Delta t (a + g_t)) / (1 + \\Delta t \\lambda)`,
-    then the particle walks :math:`v \\Delta t` across faces (paper eq. 8, in 3D tangent space).
+    then the particle walks :math:`v \\Delta t` across faces (paper eq. 1, integrated in 3D tangent space).
 
     :math:`g_t` is gravity projected on the smooth surface (the normal interpolated from the
     face's corner normals), then into the face's plane; :math:`\\lambda` is the fluid's drag on

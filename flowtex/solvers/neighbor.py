@@ -34,7 +34,7 @@ NEIGHBOR_SKIN = 0.3
 
 @wp.func
 def pressure_of(rho: float, fluid: int, fluid_stiffness: wp.array(dtype=float), fluid_rest_density: wp.array(dtype=float)):
-    """Equation of state :math:`p = k (\\rho - \\rho_0)` (paper eq. 5), floored at zero.
+    """Equation of state :math:`p = k (\\rho - \\rho_0)` (paper eq. 7), floored at zero.
 
     Below rest density the paper's pressure turns negative and pulls particles together; at a
     free surface two lone particles then fall onto each other and fly apart (the tensile
@@ -95,7 +95,7 @@ def eval_density(
     particle_rho: wp.array(dtype=float),
     particle_pressure: wp.array(dtype=float),
 ):
-    """Density :math:`\\rho_i = \\sum_j m_j W_{poly6}(|x_i - x_j|, h)`, self included (paper eq. 4),
+    """Density :math:`\\rho_i = \\sum_j m_j W_{poly6}(|x_i - x_j|, h)`, self included (paper eq. 5),
     and the pressure it gives."""
     i = wp.tid()
     x = particle_x[i]
@@ -172,7 +172,7 @@ def eval_viscosity_force(
     particle_accel: wp.array(dtype=wp.vec3),
 ):
     """Viscous acceleration :math:`\\nu \\sum_j m_j (v_j - v_i)/\\rho_j \\nabla^2 W_{vis}` (paper
-    eq. 7 divided by rho_i, with mu = nu rho); a neighbour's velocity is first laid into i's
+    eq. 8 divided by rho_i, with mu = nu rho); a neighbour's velocity is first laid into i's
     tangent plane, and the pair uses the mean of the two kinematic viscosities."""
     i = wp.tid()
     x = particle_x[i]
