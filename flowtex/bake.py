@@ -241,7 +241,7 @@ def bake(
         report["timings_s"] = {k: round(v, 4) for k, v in phases.seconds.items()}
         report["timings_s"]["wall"] = round(time.perf_counter() - started, 4)
         if "simulation" in locals() and report.get("particles"):
-            report.update(_measurements(simulation))
+            report.update(_measurements(simulation, baker))
         _write_report(out_dir, report)
     return BakeResult(out_dir=out_dir, files=list(writer.written), report=report, mesh=mesh)
 
@@ -294,7 +294,8 @@ def _describe(mesh, surface, particles, scene, simulation, baker) -> dict:
     }
 
 
-def _measurements(simulation: Simulation) -> dict:
+def _measurements(simulation: Simulation, baker: Baker) -> dict:
+    """The report's step statistics, and every error indicator of the run in one place."""
     stats = simulation.stats
     steps = stats.as_dict()
     steps["dt_mean"] = simulation.time / stats.steps if stats.steps else None
@@ -304,6 +305,8 @@ def _measurements(simulation: Simulation) -> dict:
         "density_compression_max": stats.density_error_max,
         "particles_lost": stats.lost_particles,
         "cfl_max": stats.cfl_max,
+        # measured on the baked maps, so it sees what the textures lose, not just particle counts
+        "dye_conservation": baker.dye_conservation(),
     }
     # each solver adds what it can say about itself (list builds, dropped neighbours, ...)
     for key, value in simulation.solver.diagnostics().items():

@@ -30,7 +30,7 @@ from flowtex.solvers.walk import point_on_face
 from flowtex.sph import poly6_constant, w_poly6
 from flowtex.state import State
 from flowtex.surface import Surface
-from flowtex.texels import TexelMap
+from flowtex.texels import TexelMap, texel_surface_area
 
 # The texel cells are coarsened beyond this many (64 MiB of cell starts).
 MAX_TEXEL_CELLS = 1 << 24
@@ -265,6 +265,10 @@ class Baker:
         self.stain = np.zeros((self.texel_count, 4), dtype=np.float32) if "stain" in self.maps else None
         self.wetness = np.zeros(self.texel_count, dtype=np.float32) if "wetness" in self.maps else None
         self.speed_reference = particles.terminal_speed
+        # the surface area behind each texel, to integrate each fluid's dye over the surface
+        self.texel_area = texel_surface_area(texel_map, mesh.face_uvs, surface.host_face_area)[self.covered]
+        self.dye_at_start: np.ndarray | None = None
+        self.dye_now: np.ndarray | None = None
         self.passes = ["gather"] + [m for m in self.maps if m != "color"]
 
     def checkpoint(self) -> dict[str, np.ndarray]:
@@ -277,6 +281,8 @@ class Baker:
             arrays["stain"] = self.stain
         if self.wetness is not None:
             arrays["wetness"] = self.wetness
+        if self.dye_at_start is not None:
+            arrays["dye_at_start"] = self.dye_at_start
         return arrays
 
     def restore(self, arrays: dict[str, np.ndarray]) -> None:
@@ -289,6 +295,8 @@ class Baker:
             self.stain = arrays["stain"].copy()
         if self.wetness is not None:
             self.wetness = arrays["wetness"].copy()
+        if "dye_at_start" in arrays:
+            self.dye_at_start = arrays["dye_at_start"].copy()
 
     def gather(self, state: State) -> None:
         """Sums the particles of ``state`` at every covered texel (on the device)."""
@@ -322,6 +330,7 @@ class Baker:
         """
         self.gather(state)
         fraction = self.texel_fraction.numpy()
+        self._measure_dye(fraction)
         active = np.flatnonzero(fraction > COVERAGE_EDGE[0])
         alpha = smoothstep(*COVERAGE_EDGE, fraction[active]).astype(np.float32)
         shares = self.texel_fluid_fraction.numpy()[active] if self.per_fluid else None
@@ -372,6 +381,24 @@ class Baker:
             maps["composite"] = self._image(composite)
         self._last_active = active
         return maps
+
+    def _measure_dye(self, fraction: np.ndarray) -> None:
+        """Integrates each fluid's fraction over the surface: the dye this frame's textures hold,
+        in units of fluid area. Every texel counts, also those too faint to show."""
+        per_fluid = self.texel_fluid_fraction.numpy() if self.per_fluid else fraction[:, None]
+        self.dye_now = self.texel_area @ per_fluid
+        if self.dye_at_start is None:
+            self.dye_at_start = self.dye_now
+
+    def dye_conservation(self) -> dict[str, float]:
+        """Each fluid's dye in the last frame baked over its dye in the first, by fluid name: 1 when
+        the textures still hold all of it; less where fluid has gone where no texel shows it (an
+        overlapping or missing UV island) or thinned over an open border; empty before any bake."""
+        if self.dye_now is None:
+            return {}
+        ratio = np.divide(self.dye_now, self.dye_at_start, out=np.zeros_like(self.dye_now),
+                          where=self.dye_at_start > 0.0)
+        return {name: float(r) for name, r in zip(self.fluid_names, ratio)}
 
     def _dye(self, shares: np.ndarray | None, count: int) -> np.ndarray:
         """Linear RGB mixed by each fluid's share (rows of ``shares``), or the one fluid's colour."""

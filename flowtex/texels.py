@@ -330,3 +330,29 @@ def build_texel_map(
         covered=wp.array(covered, dtype=wp.int32, device=device),
         pad_source=nearest_covered_texel(is_covered.reshape(height, width), padding),
     )
+
+
+def texel_surface_area(texel_map: TexelMap, face_uvs: np.ndarray, face_area: np.ndarray) -> np.ndarray:
+    """Surface area each texel stands for: its face's 3D area per unit of UV area, times one
+    texel's UV area; a sum of per-texel values weighted by it approximates an integral over the
+    surface.
+
+    Args:
+        texel_map: The texel map.
+        face_uvs: Shape (F, 3, 2), the UVs it was rasterised from.
+        face_area: 3D area per face, shape (F,) [mesh units^2].
+
+    Returns:
+        Shape (height * width,), float64 [mesh units^2]; 0 where uncovered. Conservatively covered
+        texels along island borders count whole, so a sum over the texture slightly exceeds the area.
+    """
+    uv = np.asarray(face_uvs, dtype=np.float64)
+    edge1, edge2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    uv_area = 0.5 * np.abs(edge1[:, 0] * edge2[:, 1] - edge1[:, 1] * edge2[:, 0])
+    # faces too small in UV to cover a texel never appear in the map, so their ratio is never read
+    area_per_uv_area = np.divide(face_area, uv_area, out=np.zeros(len(uv)), where=uv_area > 0.0)
+    face = texel_map.texel_face.numpy()
+    area = np.zeros(len(face))
+    covered = face >= 0
+    area[covered] = area_per_uv_area[face[covered]] / (texel_map.width * texel_map.height)
+    return area

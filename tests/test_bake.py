@@ -12,7 +12,7 @@ from flowtex.baker import Baker
 from flowtex.errors import FlowtexError
 from flowtex.particles import seed_particles
 from flowtex.primitives import plane, uv_sphere
-from flowtex.scene import Fluid, Scene
+from flowtex.scene import Fluid, Scene, Source
 from flowtex.simulation import Simulation
 from flowtex.surface import Surface
 from flowtex.texels import build_texel_map
@@ -102,6 +102,37 @@ def test_report_has_timings_steps_passes_and_error_indicators(tmp_path):
     assert errors["particles_lost"] == 0
     assert 0.0 < errors["cfl_max"] < 1.0
     assert 0.0 <= errors["density_compression_mean"] <= errors["density_compression_max"]
+    # a closed sphere loses no dye; what is left of 1 is the texture's quadrature of the kernels
+    assert set(errors["dye_conservation"]) == {"paint"}
+    assert errors["dye_conservation"]["paint"] == pytest.approx(1.0, abs=0.06)
+    assert "field_vs_pairwise_error" not in errors, "only the field solver has a field to check"
+
+
+def test_dye_conservation_is_per_fluid_and_drops_for_dye_the_textures_lose(device):
+    mesh = plane(size=1.0, divisions=8, upright=False)
+    surface = Surface.from_mesh(mesh, device=device)
+    scene = Scene(particle_count=200, maps=("color",), fluids=[
+        Fluid(name="kept", source=Source(kind="uv_rect", rect=(0.2, 0.3, 0.45, 0.7))),
+        Fluid(name="cornered", source=Source(kind="uv_rect", rect=(0.55, 0.3, 0.8, 0.7)))])
+    model, state = seed_particles(surface, scene)
+    baker = Baker(surface, model, build_texel_map(mesh.face_uvs, 128, device=device), scene, mesh)
+    assert baker.dye_conservation() == {}
+    baker.bake(state)
+    # every particle of the second fluid goes to a corner of the plane, where three quarters of
+    # each one's kernel hang off the surface: the textures hold about a quarter of its dye
+    corner_face = int(np.argmin(mesh.face_uvs.sum(axis=2).min(axis=1)))
+    corner = int(np.argmin(mesh.face_uvs[corner_face].sum(axis=1)))  # its corner at uv (0, 0)
+    bary = np.eye(3)[corner]
+    cornered = model.particle_fluid.numpy() == 1
+    face, bary_all, x = state.particle_face.numpy(), state.particle_bary.numpy(), state.particle_x.numpy()
+    face[cornered], bary_all[cornered] = corner_face, bary
+    x[cornered] = bary @ surface.host_points[surface.host_faces[corner_face]]
+    for array, values in ((state.particle_face, face), (state.particle_bary, bary_all), (state.particle_x, x)):
+        array.assign(values)
+    baker.bake(state)
+    conservation = baker.dye_conservation()
+    assert conservation["kept"] == pytest.approx(1.0, abs=1e-6)
+    assert 0.15 < conservation["cornered"] < 0.45
 
 
 def test_inviscid_scene_without_obstacles_runs_no_viscosity_or_obstacle_pass(tmp_path):
