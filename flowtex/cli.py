@@ -1,4 +1,4 @@
-"""The ``flowtex`` command: a thin wrapper over :func:`flowtex.bake`."""
+"""The ``flowtex`` command: a thin wrapper over :func:`flowtex.bake` and :func:`flowtex.study.run_study`."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ import traceback
 from pathlib import Path
 
 from flowtex.errors import FlowtexError
-from flowtex.scene import MAP_NAMES, Fluid, Scene, load_scene
+from flowtex.scene import MAP_NAMES, SOLVERS, Fluid, Scene, load_scene
+from flowtex.study import StudyGrid
 
 EXIT_BAD_INPUT = 2
 
@@ -64,6 +65,33 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _time_step_factor(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = 0.0
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a time-step factor in (0, 1], like 0.5")
+    return value
+
+
+def _solver(text: str) -> str:
+    if text not in SOLVERS:
+        raise argparse.ArgumentTypeError(f"unknown solver '{text}'; choose from {', '.join(SOLVERS)}")
+    return text
+
+
+def _comma_list(item):
+    """An argparse type for a comma-separated list of ``item`` values, as a tuple."""
+    def parse(text: str) -> tuple:
+        return tuple(item(part.strip()) for part in text.split(","))
+    return parse
+
+
+def _listed(values) -> str:
+    return ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in values)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="flowtex", description="Fluids flowing over a mesh, baked into UV textures.")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -102,6 +130,29 @@ def build_parser() -> argparse.ArgumentParser:
     preview.add_argument("--size", type=_positive_int, default=512, help="image size in pixels (default 512)")
     preview.add_argument("--device", default=None, help="cpu or cuda")
     preview.add_argument("--debug", action="store_true", help="show tracebacks")
+
+    grid = StudyGrid()
+    study = commands.add_parser(
+        "study", help="error against run time over a grid of settings",
+        description="Runs a validation case, or a mesh with a scene, at every combination of the settings "
+                    "given, and writes study.csv and study.png (error against wall time, Pareto front marked).")
+    study.add_argument("case", help="a validation case's name, or a mesh file to bake the scene on")
+    study.add_argument("--scene", type=Path, help="scene file (TOML) for a mesh (default: the default scene)")
+    study.add_argument("--solvers", type=_comma_list(_solver), default=grid.solvers,
+                       help=f"solvers to run (default {_listed(grid.solvers)})")
+    study.add_argument("--particles", type=_comma_list(_positive_int), default=grid.particle_counts,
+                       help=f"particle counts (default {_listed(grid.particle_counts)})")
+    study.add_argument("--field-resolutions", type=_comma_list(_positive_int), default=grid.field_resolutions,
+                       help=f"field map sizes of the field solver (default {_listed(grid.field_resolutions)})")
+    study.add_argument("--time-step-factors", type=_comma_list(_time_step_factor), default=grid.time_step_factors,
+                       help=f"fractions of the stable time step (default {_listed(grid.time_step_factors)})")
+    study.add_argument("-n", "--frames", type=_positive_int, help="frames each bake of a mesh runs (default: the scene's)")
+    study.add_argument("-r", "--resolution", type=_positive_int,
+                       help="texture size the bakes of a mesh are compared at (default: the scene's)")
+    study.add_argument("-o", "--out", type=Path, default=None, help="output folder (default: <case>_study)")
+    study.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present, else cpu)")
+    study.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    study.add_argument("--debug", action="store_true", help="show tracebacks")
     return parser
 
 
@@ -192,6 +243,45 @@ def run_preview(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_study_command(args: argparse.Namespace) -> int:
+    _quiet_warp(args.debug)
+    from flowtex.study import format_table, run_study
+
+    grid = StudyGrid(solvers=args.solvers, particle_counts=args.particles, field_resolutions=args.field_resolutions,
+                     time_step_factors=args.time_step_factors)
+    scene = None
+    if args.scene is not None or args.frames is not None or args.resolution is not None:
+        scene = load_scene(args.scene) if args.scene else Scene()
+        for key, value in {"frames": args.frames, "resolution": args.resolution}.items():
+            if value is not None:
+                setattr(scene, key, value)
+    out = args.out if args.out is not None else Path(f"{Path(args.case).stem}_study")
+    bar = None
+
+    def progress(done: int, total: int) -> None:
+        nonlocal bar
+        if args.quiet:
+            return
+        if bar is None:
+            # made once the input is checked, so a bad input prints its one line and no bar
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, unit="run", desc="study", file=sys.stderr, dynamic_ncols=True)
+        bar.update(done - bar.n)
+
+    try:
+        study = run_study(args.case, grid, scene=scene,
+                          name=f"{Path(args.case).stem}:{args.scene.stem if args.scene else 'scene'}" if scene else None,
+                          out_dir=out, device=args.device, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    if not args.quiet:
+        print(format_table(study))
+        print(f"wrote {study.csv_path} and {study.plot_path}", file=sys.stderr)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -200,6 +290,8 @@ def main(argv: list[str] | None = None) -> int:
             return run_bake(args)
         if args.command == "preview":
             return run_preview(args)
+        if args.command == "study":
+            return run_study_command(args)
     except FlowtexError as error:
         if args.debug:
             traceback.print_exc()

@@ -77,7 +77,7 @@ def test_make_gallery_refuses_an_unknown_sample(tmp_path):
     assert not any(tmp_path.iterdir())
 
 
-@pytest.mark.parametrize("command", ["bake", "preview"])
+@pytest.mark.parametrize("command", ["bake", "preview", "study"])
 def test_guide_documents_every_cli_option(command):
     text = GUIDE.read_text(encoding="utf-8")
     missing = [name for name in options(subcommands()[command]) if not documented(name, text)]

@@ -1,0 +1,64 @@
+"""The accuracy study of docs/ACCURACY_STUDY.md: two_paints on a UV sphere, error against run time.
+
+    python benchmarks/study_cpu.py [--device cpu|cuda] [--out docs/images/study] [--quick]
+
+Runs ``flowtex.study.run_study`` on ``samples/two_paints.toml`` (24 frames, 256^2 textures) on
+``uv_sphere(segments=64, rings=32)``, the gallery's sphere, over both solvers, four particle
+counts and, for the field solver, four field resolutions; the reference is the neighbour
+solver at four times the largest particle count (32,000). Writes ``study.csv``, ``study.png`` and
+``table.txt`` (the terminal table) into ``--out``. The same study from the command line, on a
+mesh file:
+
+    flowtex study MESH --scene samples/two_paints.toml -n 24 -r 256 --solvers neighbor,field \\
+        --particles 1000,2000,4000,8000 --field-resolutions 64,128,256,512
+
+On a GPU, run it with ``--device cuda --out <folder>`` (and larger ``--particles``) to compare.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import warp as wp
+from tqdm import tqdm
+
+from flowtex.primitives import uv_sphere
+from flowtex.scene import load_scene
+from flowtex.study import StudyGrid, format_table, run_study
+
+REPO = Path(__file__).resolve().parent.parent
+GRID = StudyGrid(solvers=("neighbor", "field"), particle_counts=(1000, 2000, 4000, 8000),
+                 field_resolutions=(64, 128, 256, 512))
+QUICK_GRID = StudyGrid(solvers=("neighbor", "field"), particle_counts=(250, 500, 1000), field_resolutions=(64, 128))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default="cpu", help="Warp device (default cpu)")
+    parser.add_argument("--out", type=Path, default=REPO / "docs" / "images" / "study", help="output folder")
+    parser.add_argument("--quick", action="store_true", help="a smaller grid and 12 frames, for a look")
+    args = parser.parse_args()
+    wp.config.log_level = wp.LOG_WARNING
+
+    scene = load_scene(REPO / "samples" / "two_paints.toml")
+    scene.frames, scene.resolution = (12 if args.quick else 24), 256
+    bar = tqdm(unit="run", desc="study", file=sys.stderr)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.n)
+
+    study = run_study(uv_sphere(segments=64, rings=32), QUICK_GRID if args.quick else GRID, scene=scene,
+                      name="uv_sphere:two_paints", out_dir=args.out, device=args.device, progress=progress)
+    bar.close()
+    table = format_table(study)
+    (args.out / "table.txt").write_text(table + "\n", encoding="utf-8")
+    print(table)
+    print(f"wrote {study.csv_path}, {study.plot_path} and {args.out / 'table.txt'}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
