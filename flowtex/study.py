@@ -108,6 +108,7 @@ class StudyResult:
         default: The settings a plain run uses (the scene's own, or the case's defaults).
         reference: For a scene study, the reference bake's result (its error is 0 by definition).
         csv_path, plot_path: The files written.
+        orders: The convergence orders the runs show (see :func:`observed_orders`).
     """
 
     case: str
