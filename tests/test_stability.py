@@ -425,16 +425,9 @@ def case_result(case: Case, device: str, request) -> CaseResult:
 
 # --- the matrix as tests -----------------------------------------------------------------------
 
-# Known faults in flowtex/, each failing the tests named below it until fixed.
-NEIGHBORS_DROPPED_ON_GPU = (
-    "on a GPU SolverNeighbor lists at most its capacity (48) of neighbours per particle and drops the "
-    "rest (neighbor_overflow); the CPU grows full lists, a GPU would stall every step to check")
-
 # the matrix cases each fault breaks (none left on the CPU)
 MATRIX_FAULTS: dict[str, str] = {}
 COURANT_FAULTS: dict[str, str] = {}
-CROWDED_CASES = ("gravity 1000 g, 1 g sound speed", "gravity 1000 g, soft, no drag", "overlapping, level plane",
-                 "overlapping, one point", "overlapping, sphere")
 
 
 def with_faults(cases: list[Case], faults: dict[str, str]) -> list:
@@ -469,8 +462,6 @@ def test_finished_scene_stays_within_the_courant_limit(device, case, request):
 
 @pytest.mark.parametrize("case", with_faults([c for c in CASES if c.expect == "finished"], {}))
 def test_finished_scene_sums_over_every_neighbour(device, case, request):
-    if device != "cpu" and case.name in CROWDED_CASES:
-        pytest.xfail(NEIGHBORS_DROPPED_ON_GPU)
     assert case_result(case, device, request).neighbors_dropped == 0
 
 
