@@ -532,6 +532,8 @@ class Scene:
         field_resolution: Side of the field solver's maps [texels].
         dry_time: Time [s] over which wetness fades once the fluid has gone.
         max_substeps: Substeps per frame beyond which the bake stops and names the cause.
+        time_step_factor: Scales the stable time step the simulation plans (1 is the default;
+            below 1 is more accurate and slower, for accuracy studies; above 1 may be unstable).
     """
 
     fluids: list[Fluid] = _declare(Tables(Fluid, "[[fluids]]", min_count=1, max_count=MAX_FLUIDS),
@@ -551,6 +553,7 @@ class Scene:
     field_resolution: int = _declare(Whole(16, 8192), 256)
     dry_time: float = _declare(Real(0.0, 1.0e6, low_open=True), 2.0)
     max_substeps: int = _declare(Whole(1, 1_000_000), 2000)
+    time_step_factor: float = _declare(Real(0.0, 10.0, low_open=True), 1.0)
 
     def fluid_colors(self) -> list[tuple[float, float, float]]:
         """Each fluid's sRGB colour, taking palette colours for fluids that name none."""

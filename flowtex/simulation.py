@@ -116,7 +116,8 @@ class Simulation:
         self.stats = StepStatistics(**json.loads(str(arrays["stats"])))
 
     def stable_dt(self) -> tuple[float, str]:
-        """The largest stable step for the current state, and which limit sets it."""
+        """The largest stable step for the current state (times the scene's time_step_factor),
+        and which limit sets it."""
         dt, limit, _ = self._plan_step()
         return dt, limit
 
@@ -134,7 +135,7 @@ class Simulation:
         if accel_max > 0.0:
             limits["force"] = CFL_FORCE * math.sqrt(h / accel_max)
         name = min(limits, key=limits.get)
-        return limits[name], name, accel_max
+        return limits[name] * self.scene.time_step_factor, name, accel_max
 
     def advance_frame(self, frame: int) -> None:
         """Simulates one frame's time.
