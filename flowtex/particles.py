@@ -154,11 +154,26 @@ def seed_particles(surface: Surface, scene: Scene, *, poisson: bool = True) -> t
         faces.append(face[chosen])
         barys.append(bary[chosen])
         fluids.append(np.full(len(chosen), i, dtype=np.int32))
-    face = np.concatenate(faces)
-    bary = np.concatenate(barys)
-    fluid = np.concatenate(fluids)
-    x = surface_points(surface, face, bary)
+    return particles_at(surface, scene, np.concatenate(faces), np.concatenate(barys), np.concatenate(fluids), spacing)
 
+
+def particles_at(surface: Surface, scene: Scene, face: np.ndarray, bary: np.ndarray, fluid: np.ndarray,
+                 spacing: float) -> tuple[ParticleModel, State]:
+    """Particles at given places, at rest, with the constants :func:`seed_particles` derives:
+    h from the spacing, and each fluid's mass making its particles' density (the 75th
+    percentile) equal its rest density.
+
+    Args:
+        surface: The surface the points lie on.
+        scene: The fluids and the scale.
+        face: Face per particle, shape (N,), int.
+        bary: Barycentrics per particle, shape (N, 3), float.
+        fluid: Fluid index per particle, shape (N,), int; every fluid of the scene has some.
+        spacing: Particle spacing [mesh units].
+    """
+    mpu = meters_per_unit(surface, scene)
+    gravity = np.asarray(scene.gravity, dtype=np.float64) / mpu
+    x = surface_points(surface, face, bary)
     h = SMOOTHING_PER_SPACING * spacing
     unit_density = _unit_mass_density(x, surface.host_face_normal[face], h)
     host = _fluid_constants(scene.fluids, gravity, mpu)

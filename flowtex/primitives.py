@@ -74,19 +74,51 @@ def plane(size: float = 1.0, divisions: int = 32, *, upright: bool = True) -> Me
     Upright (the default) it stands in the XY plane, facing +Z, so gravity along -Y runs down it;
     otherwise it lies in the XZ plane facing +Y.
     """
-    n = divisions + 1
-    s, t = np.meshgrid(np.linspace(0.0, 1.0, n), np.linspace(0.0, 1.0, n), indexing="xy")
+    mesh = rectangle(size, size, divisions, divisions)
+    if not upright:
+        x, y = mesh.points[:, 0], mesh.points[:, 1]
+        mesh.points[:] = np.stack([x, np.zeros_like(x), -y], axis=1)
+    return mesh
+
+
+def rectangle(width: float, height: float, divisions_x: int, divisions_y: int) -> MeshData:
+    """An upright rectangle in the XY plane facing +Z, centred on the origin: ``divisions_x`` x
+    ``divisions_y`` quads, each split in two along the diagonal from its lower left corner; UVs
+    fill [0,1]^2 (stretched when it is not square)."""
+    s, t = np.meshgrid(np.linspace(0.0, 1.0, divisions_x + 1), np.linspace(0.0, 1.0, divisions_y + 1), indexing="xy")
     s, t = s.ravel(), t.ravel()
-    if upright:
-        points = np.stack([(s - 0.5) * size, (t - 0.5) * size, np.zeros_like(s)], axis=1)
-    else:
-        points = np.stack([(s - 0.5) * size, np.zeros_like(s), (0.5 - t) * size], axis=1)
-    index = np.arange(n * n).reshape(n, n)
+    points = np.stack([(s - 0.5) * width, (t - 0.5) * height, np.zeros_like(s)], axis=1)
+    index = np.arange(len(s)).reshape(divisions_y + 1, divisions_x + 1)
     a, b = index[:-1, :-1].ravel(), index[:-1, 1:].ravel()
     c, d = index[1:, :-1].ravel(), index[1:, 1:].ravel()
     faces = np.concatenate([np.stack([a, b, d], axis=1), np.stack([a, d, c], axis=1)])
     uv = np.stack([s, t], axis=1)
-    return _mesh("plane", points, faces, uv[faces])
+    return _mesh("rectangle", points, faces, uv[faces])
+
+
+def torus(major_radius: float = 1.0, minor_radius: float = 0.4, segments: int = 48, rings: int = 24) -> MeshData:
+    """A torus about the Y axis: ``segments`` around the axis, ``rings`` around the tube.
+
+    The point at angles (phi around the axis, theta around the tube) is
+    ((R + r cos theta) cos phi, r sin theta, -(R + r cos theta) sin phi); u = phi / 2 pi,
+    v = theta / 2 pi, so the UVs have two seams, phi = 0 and theta = 0 (the outer equator).
+    """
+    phi = 2.0 * np.pi * np.arange(segments) / segments
+    theta = 2.0 * np.pi * np.arange(rings) / rings
+    p, t = np.meshgrid(phi, theta, indexing="xy")
+    rho = major_radius + minor_radius * np.cos(t)
+    points = np.stack([rho * np.cos(p), minor_radius * np.sin(t), -rho * np.sin(p)], axis=-1).reshape(-1, 3)
+    ring, segment = np.meshgrid(np.arange(rings), np.arange(segments), indexing="ij")
+    ring, segment = ring.ravel(), segment.ravel()
+
+    def corner(dr: int, ds: int) -> tuple[np.ndarray, np.ndarray]:
+        vertex = ((ring + dr) % rings) * segments + (segment + ds) % segments
+        return vertex, np.stack([(segment + ds) / segments, (ring + dr) / rings], axis=1)
+
+    (a, uv_a), (b, uv_b), (c, uv_c), (d, uv_d) = corner(0, 0), corner(0, 1), corner(1, 0), corner(1, 1)
+    faces = np.concatenate([np.stack([a, b, d], axis=1), np.stack([a, d, c], axis=1)])
+    uvs = np.concatenate([np.stack([uv_a, uv_b, uv_d], axis=1), np.stack([uv_a, uv_d, uv_c], axis=1)])
+    return _mesh("torus", points, faces, uvs)
 
 
 def sph_letters_mask(size: int = 512, *, stroke: float = 0.045) -> "PIL.Image.Image":
