@@ -1,0 +1,501 @@
+"""Validation cases with known answers (issue 5, item 1): each builds its mesh and scene, runs the
+simulation, and measures it against an analytic solution or an exact invariant.
+
+Every case is ``run(settings, device) -> CaseResult`` in :data:`CASES`; its size follows
+``settings.particle_count``, so a study sweeps it, and the tests run each at a small size. What
+each case is, its answer and the numbers measured are in ``docs/ACCURACY.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import warp as wp
+
+from flowtex.particles import ParticleModel, SurfaceSampler, particles_at
+from flowtex.primitives import rectangle, torus, uv_sphere
+from flowtex.scene import Fluid, Scene
+from flowtex.simulation import Simulation
+from flowtex.surface import Surface
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The numerical choices a study sweeps."""
+
+    solver: str = "neighbor"          # "neighbor" | "field"
+    particle_count: int = 2000
+    field_resolution: int = 256
+    time_step_factor: float = 1.0     # scales the stable time step Simulation plans (1 = default)
+
+
+@dataclass
+class CaseResult:
+    """What one run of a case measured."""
+
+    case: str
+    settings: Settings
+    error: float                      # the headline error (relative, dimensionless), what a study plots
+    errors: dict[str, float]          # every measure by name (e.g. "velocity_l2", "speed_drift")
+    wall_seconds: float               # the simulation's wall time (device synchronised), no setup
+    steps: int
+    details: dict                     # anything else worth writing to a CSV (particle spacing h, ...)
+
+
+# ---------------------------------------------------------------- shared pieces
+
+# Walls that hold the fluid still are rows of particles of a second fluid whose drag on the
+# substrate is so strong that they cannot move (v = a / drag, about 1e-5 of the flow's speed):
+# they take part in every SPH sum like fluid, which gives no-slip walls and full kernels at the
+# wall, the "frozen boundary particles" of Morris, Fox & Zhu (1997).
+WALL_DRAG = 1.0e6
+# Rows of wall particles: a kernel reaches two spacings, so three rows give a fluid particle
+# next to the wall a full neighbourhood.
+WALL_ROWS = 3
+
+
+def _scene(settings: Settings, fluids: list[Fluid], **values) -> Scene:
+    """The case's scene with the study's numerical settings; mesh units are metres."""
+    scene = Scene(fluids=fluids, solver=settings.solver, field_resolution=settings.field_resolution,
+                  time_step_factor=settings.time_step_factor, particle_count=settings.particle_count,
+                  meters_per_unit=1.0, maps=("color",), **values)
+    scene.validate()
+    return scene
+
+
+def _with_sound_speed(particles: ParticleModel, sound_speed: float) -> ParticleModel:
+    """``particles`` with every fluid's stiffness set for ``sound_speed`` [m/s]: the scene's
+    default ties the sound speed to gravity's terminal speed, which a case without gravity or
+    drag does not have."""
+    stiffness = np.full(particles.fluid_count, sound_speed**2)
+    return dataclasses.replace(
+        particles, fluid_stiffness=wp.array(stiffness, dtype=wp.float32, device=particles.fluid_stiffness.device),
+        host_fluid={**particles.host_fluid, "stiffness": stiffness})
+
+
+def _run_frames(simulation: Simulation, frames: int, after_frame: Callable[[int], None] | None = None) -> float:
+    """Advances ``frames`` frames; returns the wall time spent simulating [s] (device
+    synchronised), leaving out what ``after_frame`` (the case's measurements) takes."""
+    device = simulation.surface.device
+    seconds = 0.0
+    for frame in range(frames):
+        wp.synchronize_device(device)
+        start = time.perf_counter()
+        simulation.advance_frame(frame)
+        wp.synchronize_device(device)
+        seconds += time.perf_counter() - start
+        if after_frame is not None:
+            after_frame(frame)
+    return seconds
+
+
+def _locate_on_rectangle(width: float, height: float, divisions_x: int, divisions_y: int,
+                         xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Face and barycentrics of points (N, 2) on :func:`flowtex.primitives.rectangle`."""
+    cell = np.array([width / divisions_x, height / divisions_y])
+    local = (xy + 0.5 * np.array([width, height])) / cell
+    column = np.clip(np.floor(local[:, 0]).astype(int), 0, divisions_x - 1)
+    row = np.clip(np.floor(local[:, 1]).astype(int), 0, divisions_y - 1)
+    fx, fy = local[:, 0] - column, local[:, 1] - row
+    quad = row * divisions_x + column
+    # each quad is split into (a, b, d) below its diagonal and (a, d, c) above it
+    below = fx >= fy
+    face = np.where(below, quad, quad + divisions_x * divisions_y)
+    bary = np.where(below[:, None], np.stack([1.0 - fx, fx - fy, fy], axis=1),
+                    np.stack([1.0 - fy, fx, fy - fx], axis=1))
+    return face, bary
+
+
+def _relative_l2(values: np.ndarray, exact: np.ndarray, scale: float) -> float:
+    return float(np.sqrt(np.mean((values - exact) ** 2)) / scale)
+
+
+# ---------------------------------------------------------------- Poiseuille flow
+
+CHANNEL_WIDTH = 1.0           # L [m]: walls at y = -L/2 and y = L/2
+CHANNEL_VISCOSITY = 1.0       # nu [m^2/s]: the profile settles over L^2 / nu = 1 s
+CHANNEL_FORCE = 8.0           # F [m/s^2]: the steady centre speed F L^2 / (8 nu) is 1 m/s
+CHANNEL_SOUND_SPEED = 10.0    # ten times the centre speed: density within 1%
+CHANNEL_LENGTH = 4.0          # the mesh's length [m]; the fluid starts on the middle three
+SLUG_LENGTH = 3.0
+# Frames of 0.05 s up to 0.5 s, when the slowest mode has decayed to 0.7%.
+CHANNEL_FPS = 20.0
+CHANNEL_FRAMES = 10
+# The profile is measured on the fluid within half a channel width of the slug's middle, a
+# width away from its free ends, where the flow is that of an endless channel.
+MEASURED_HALF_LENGTH = 0.5
+# The stretched UV map compresses v by up to sqrt(10) and widens it by sqrt(10) across the
+# channel (10:1), with u as in the uniform map: kernels' ellipses stay within an axis ratio of
+# 3.2, below the field solver's limit for using the bake UVs (4).
+STRETCH = 10.0
+
+
+def poiseuille_velocity(y: np.ndarray, t: float, force: float = CHANNEL_FORCE, nu: float = CHANNEL_VISCOSITY,
+                        width: float = CHANNEL_WIDTH, terms: int = 50) -> np.ndarray:
+    """Velocity along a channel with no-slip walls at y = 0 and y = L, started from rest by a
+    body force F at t = 0 (Morris, Fox & Zhu 1997, eq. 21):
+
+    u(y, t) = F/(2 nu) y (L - y) - sum_n 4 F L^2 / (nu pi^3 (2n+1)^3) sin(pi y (2n+1)/L) exp(-(2n+1)^2 pi^2 nu t / L^2)
+    """
+    steady = force / (2.0 * nu) * y * (width - y)
+    odd = 2 * np.arange(terms)[:, None] + 1
+    modes = 4.0 * force * width**2 / (nu * np.pi**3 * odd**3) * np.sin(np.pi * y[None, :] * odd / width) \
+        * np.exp(-(odd**2) * np.pi**2 * nu * t / width**2)
+    return steady - modes.sum(axis=0)
+
+
+def _channel_uvs(mesh, stretched: bool) -> np.ndarray:
+    """UVs of the channel mesh: u = x / length everywhere; v at the same scale (uniform) or
+    growing exponentially across the channel, its scale ranging 10:1 (stretched)."""
+    x, y = mesh.points[:, 0], mesh.points[:, 1]
+    height = np.ptp(y)
+    u = (x - x.min()) / CHANNEL_LENGTH
+    across = (y - y.min()) / height
+    if stretched:
+        # dv/dy = STRETCH^(across - 1/2) / length
+        rate = math.log(STRETCH)
+        v = height / CHANNEL_LENGTH * (np.exp(rate * (across - 0.5)) - math.exp(-0.5 * rate)) / rate
+    else:
+        v = height / CHANNEL_LENGTH * across
+    return np.stack([u, v], axis=1)[mesh.faces]
+
+
+def _lattice_spacing(particle_count: int, fluid_area: float, wall_length: float) -> float:
+    """The spacing s of a square lattice that makes ``particle_count`` particles: fluid_area / s^2
+    in the fluid and WALL_ROWS wall_length / s in walls of that total length."""
+    a, b = fluid_area, WALL_ROWS * wall_length
+    return 2.0 * a / (-b + math.sqrt(b * b + 4.0 * a * particle_count))
+
+
+def _run_poiseuille(settings: Settings, device, *, stretched: bool, name: str) -> CaseResult:
+    rows = max(4, round(CHANNEL_WIDTH / _lattice_spacing(settings.particle_count, SLUG_LENGTH * CHANNEL_WIDTH,
+                                                          2 * CHANNEL_LENGTH)))
+    spacing = CHANNEL_WIDTH / rows
+    # one square lattice through fluid and walls: the first wall row lies on the wall line,
+    # where frozen particles put the no-slip condition (measured: with the walls' first row half
+    # a spacing beyond the line, the fluid slips as if the wall were there)
+    row_y = spacing * np.arange(-(WALL_ROWS - 1), rows + WALL_ROWS) - 0.5 * CHANNEL_WIDTH
+    height = CHANNEL_WIDTH + 2 * (WALL_ROWS - 0.5) * spacing
+    divisions_x, divisions_y = 64, 32
+    mesh = rectangle(CHANNEL_LENGTH, height, divisions_x, divisions_y)
+    mesh = dataclasses.replace(mesh, face_uvs=_channel_uvs(mesh, stretched))
+    surface = Surface.from_mesh(mesh, device=device)
+
+    half = 0.5 * CHANNEL_WIDTH
+    in_wall = np.abs(row_y) >= half - 1e-9 * spacing
+    column_x = spacing * (np.arange(round(CHANNEL_LENGTH / spacing)) + 0.5) - 0.5 * CHANNEL_LENGTH
+    x, y = (grid.ravel() for grid in np.meshgrid(column_x, row_y, indexing="xy"))
+    wall = np.repeat(in_wall, len(column_x))
+    keep = wall | (np.abs(x) < 0.5 * SLUG_LENGTH)
+    xy = np.stack([x[keep], y[keep]], axis=1)
+    fluid = wall[keep].astype(np.int32)
+    face, bary = _locate_on_rectangle(CHANNEL_LENGTH, height, divisions_x, divisions_y, xy)
+
+    liquid = Fluid(name="liquid", viscosity=CHANNEL_VISCOSITY, drag=0.0)
+    wall = dataclasses.replace(liquid, name="wall", drag=WALL_DRAG)
+    scene = _scene(settings, [liquid, wall], gravity=(CHANNEL_FORCE, 0.0, 0.0), fps=CHANNEL_FPS,
+                   frames=CHANNEL_FRAMES)
+    particles, state = particles_at(surface, scene, face, bary, fluid, spacing)
+    particles = _with_sound_speed(particles, CHANNEL_SOUND_SPEED)
+    simulation = Simulation(surface, particles, state, scene)
+    parameterisation = getattr(simulation.solver, "parameterisation", "bake")
+    if parameterisation != "bake":
+        raise RuntimeError(f"{name}: the field solver replaced the case's UV map by its {parameterisation}")
+
+    moving = fluid == 0
+    u_max = CHANNEL_FORCE * CHANNEL_WIDTH**2 / (8.0 * CHANNEL_VISCOSITY)
+    squared_errors, cross_flow, final = [], [], {}
+
+    def measure(frame: int) -> None:
+        x = simulation.state.particle_x.numpy()[moving]
+        v = simulation.state.particle_v.numpy()[moving]
+        middle = np.abs(x[:, 0] - x[:, 0].mean()) < MEASURED_HALF_LENGTH
+        y = x[middle, 1] + half
+        exact = poiseuille_velocity(y, simulation.time)
+        squared_errors.append((v[middle, 0] - exact) ** 2)
+        cross_flow.append(np.abs(v[middle, 1]).max())
+        final.update(y=y, u=v[middle, 0], exact=exact)
+
+    wall_seconds = _run_frames(simulation, CHANNEL_FRAMES, measure)
+    errors = {
+        "velocity_l2": float(np.sqrt(np.mean(np.concatenate(squared_errors)))) / u_max,
+        "steady_profile_l2": _relative_l2(final["u"], final["exact"], u_max),
+        "centre_speed": float(abs(np.interp(half, *_sorted(final["y"], final["u"])) - final["exact"].max()) / u_max),
+        "cross_flow_max": float(max(cross_flow)) / u_max,
+    }
+    return CaseResult(name, settings, errors["velocity_l2"], errors, wall_seconds, simulation.stats.steps, {
+        "spacing": spacing, "smoothing_length": particles.smoothing_length, "rows_across": rows,
+        "particles": particles.particle_count, "wall_particles": int((~moving).sum()),
+        "reynolds": u_max * CHANNEL_WIDTH / CHANNEL_VISCOSITY, "mach": u_max / CHANNEL_SOUND_SPEED,
+        "simulated_seconds": simulation.time, "field_parameterisation": parameterisation,
+    })
+
+
+def _sorted(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    order = np.argsort(x)
+    return x[order], y[order]
+
+
+def poiseuille_uniform(settings: Settings, device) -> CaseResult:
+    """Body-force-driven channel flow between no-slip walls on a flat quad with a uniform UV map."""
+    return _run_poiseuille(settings, device, stretched=False, name="poiseuille_uniform")
+
+
+def poiseuille_stretched(settings: Settings, device) -> CaseResult:
+    """The same flow on the same quad, its UV map stretched 10:1 across the channel."""
+    return _run_poiseuille(settings, device, stretched=True, name="poiseuille_stretched")
+
+
+# ---------------------------------------------------------------- hydrostatic rest
+
+BASIN_WIDTH = 1.0             # between the side walls [m]
+BASIN_DEPTH = 0.5             # the fluid's depth at the start [m]
+BASIN_GRAVITY = 9.81
+# gD / c^2 = 2%: the fluid at the bottom is 2% denser than at the top
+BASIN_SOUND_SPEED = math.sqrt(BASIN_GRAVITY * BASIN_DEPTH / 0.02)
+# One second: sound crosses the depth 30 times and the default drag (15/s) damps the
+# sloshing of the start by e^-15.
+BASIN_FPS = 10.0
+BASIN_FRAMES = 10
+
+
+def hydrostatic(settings: Settings, device) -> CaseResult:
+    """Fluid in a closed basin (bottom and side walls of frozen particles) under gravity, started
+    at uniform density, settles; its pressure is measured against the weight of the fluid above.
+
+    Exact momentum balance at rest: p(y) = g * (mass above height y per unit width). Each
+    particle's share of the mass above counts the particles within half a spacing of its height
+    as half above, so that rows do not make a staircase of the comparison.
+    """
+    spacing = _lattice_spacing(settings.particle_count, BASIN_WIDTH * BASIN_DEPTH,
+                               BASIN_WIDTH + 2 * 1.5 * BASIN_DEPTH)
+    columns = round(BASIN_WIDTH / spacing)
+    spacing = BASIN_WIDTH / columns
+    top = 1.5 * BASIN_DEPTH
+    # wall lines at x = 0, x = BASIN_WIDTH and y = 0, each on a lattice line (see the channel)
+    column_x = spacing * np.arange(-(WALL_ROWS - 1), columns + WALL_ROWS)
+    row_y = spacing * np.arange(-(WALL_ROWS - 1), round(top / spacing))
+    x, y = (grid.ravel() for grid in np.meshgrid(column_x, row_y, indexing="xy"))
+    tolerance = 1e-9 * spacing
+    wall = (x <= tolerance) | (x >= BASIN_WIDTH - tolerance) | (y <= tolerance)
+    keep = wall | (y < BASIN_DEPTH)
+    lower = np.array([column_x[0], row_y[0]]) - 0.5 * spacing
+    upper = np.array([column_x[-1], row_y[-1]]) + 0.5 * spacing
+    size = upper - lower
+    divisions = (32, max(1, round(32 * size[1] / size[0])))
+    surface = Surface.from_mesh(rectangle(size[0], size[1], *divisions), device=device)
+    xy = np.stack([x[keep], y[keep]], axis=1)
+    face, bary = _locate_on_rectangle(size[0], size[1], *divisions, xy - 0.5 * (lower + upper))
+    fluid = wall[keep].astype(np.int32)
+
+    water = Fluid(name="water")
+    scene = _scene(settings, [water, dataclasses.replace(water, name="wall", drag=WALL_DRAG)],
+                   gravity=(0.0, -BASIN_GRAVITY, 0.0), fps=BASIN_FPS, frames=BASIN_FRAMES)
+    particles, state = particles_at(surface, scene, face, bary, fluid, spacing)
+    particles = _with_sound_speed(particles, BASIN_SOUND_SPEED)
+    simulation = Simulation(surface, particles, state, scene)
+    wall_seconds = _run_frames(simulation, BASIN_FRAMES)
+
+    water = fluid == 0
+    centre = 0.5 * (lower + upper)
+    x_end = simulation.state.particle_x.numpy()[water, :2].astype(np.float64) + centre
+    speed = np.linalg.norm(simulation.state.particle_v.numpy()[water], axis=1)
+    rho = simulation.state.particle_rho.numpy()[water].astype(np.float64)
+    pressure = particles.host_fluid["stiffness"][0] * np.maximum(rho - particles.host_fluid["rest_density"][0], 0.0)
+    above = np.clip(0.5 + (x_end[None, :, 1] - x_end[:, None, 1]) / spacing, 0.0, 1.0)
+    np.fill_diagonal(above, 0.5)
+    weight = BASIN_GRAVITY * particles.host_fluid["mass"][0] / BASIN_WIDTH
+    exact = weight * above.sum(axis=1)
+    bottom_pressure = weight * water.sum()
+    # two spacings from the side walls, where the fluid has whole neighbourhoods beside it
+    inner = (x_end[:, 0] > 2 * spacing) & (x_end[:, 0] < BASIN_WIDTH - 2 * spacing)
+    scale = float(pressure[inner] @ exact[inner] / (exact[inner] @ exact[inner]))
+    wave_speed = math.sqrt(BASIN_GRAVITY * BASIN_DEPTH)
+    errors = {
+        "pressure_l2": _relative_l2(pressure[inner], exact[inner], bottom_pressure),
+        "pressure_scale": abs(scale - 1.0),
+        "pressure_shape_l2": _relative_l2(pressure[inner], scale * exact[inner], bottom_pressure),
+        "velocity_rms": float(np.sqrt(np.mean(speed**2)) / wave_speed),
+        "velocity_max": float(speed.max() / wave_speed),
+    }
+    return CaseResult("hydrostatic", settings, errors["pressure_l2"], errors, wall_seconds, simulation.stats.steps, {
+        "spacing": spacing, "smoothing_length": particles.smoothing_length, "particles": particles.particle_count,
+        "wall_particles": int(fluid.sum()), "compression": BASIN_GRAVITY * BASIN_DEPTH / BASIN_SOUND_SPEED**2,
+        "pressure_over_weight": scale,
+        "simulated_seconds": simulation.time,
+    })
+
+
+# ---------------------------------------------------------------- geodesic motion
+
+GEODESIC_SPEED = 1.0          # [m/s]
+GEODESIC_FRAMES = 24          # frames per revolution: the paths are sampled this often
+TORUS_MAJOR_RADIUS = 1.0
+TORUS_MINOR_RADIUS = 0.4
+
+
+def _random_points(surface: Surface, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``count`` points spread uniformly over the surface: faces, barycentrics, positions."""
+    faces = surface.walkable_faces
+    return SurfaceSampler(surface, rng).sample(faces, surface.host_face_area[faces], count)
+
+
+def _tangent(surface: Surface, face: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """``direction`` (N, 3) laid into the planes of ``face`` and scaled to GEODESIC_SPEED."""
+    normal = surface.host_face_normal[face]
+    direction = direction - np.einsum("nd,nd->n", direction, normal)[:, None] * normal
+    return GEODESIC_SPEED * direction / np.linalg.norm(direction, axis=1, keepdims=True)
+
+
+def _free_particles(surface: Surface, settings: Settings, face: np.ndarray, bary: np.ndarray, velocity: np.ndarray,
+                    fps: float) -> Simulation:
+    """Particles of a fluid with no pressure, viscosity, drag or gravity, so that each moves on
+    its own as a free particle, started at ``velocity``."""
+    inert = Fluid(name="inert", drag=0.0)
+    scene = _scene(settings, [inert], gravity=(0.0, 0.0, 0.0), fps=fps, frames=GEODESIC_FRAMES)
+    spacing = math.sqrt(surface.stats.area / len(face))
+    particles, state = particles_at(surface, scene, face, bary, np.zeros(len(face), dtype=np.int32), spacing)
+    particles = _with_sound_speed(particles, 0.0)
+    state.particle_v.assign(velocity.astype(np.float32))
+    return Simulation(surface, particles, state, scene)
+
+
+def _record_paths(simulation: Simulation) -> tuple[float, np.ndarray, np.ndarray]:
+    """Runs GEODESIC_FRAMES frames; the wall time, positions (frames + 1, N, 3) and velocities
+    (frames + 1, N, 3), float64, the start first."""
+    x = [simulation.state.particle_x.numpy().astype(np.float64)]
+    v = [simulation.state.particle_v.numpy().astype(np.float64)]
+
+    def record(frame: int) -> None:
+        x.append(simulation.state.particle_x.numpy().astype(np.float64))
+        v.append(simulation.state.particle_v.numpy().astype(np.float64))
+
+    wall_seconds = _run_frames(simulation, GEODESIC_FRAMES, record)
+    return wall_seconds, np.array(x), np.array(v)
+
+
+def geodesic_sphere(settings: Settings, device) -> CaseResult:
+    """Free particles on a unit UV sphere: each runs once around its great circle (2 pi r at
+    unit speed) and must come back where it started, at its starting speed, never leaving the
+    great circle's plane. The mesh is refined with the particle count (about two faces a
+    particle), since a walk's error comes from the mesh alone."""
+    rings = max(8, round(math.sqrt(settings.particle_count / 2)))
+    surface = Surface.from_mesh(uv_sphere(1.0, segments=2 * rings, rings=rings), device=device)
+    revolution = 2.0 * math.pi / GEODESIC_SPEED
+    rng = np.random.default_rng(1)
+    face, bary, _ = _random_points(surface, settings.particle_count, rng)
+    velocity = _tangent(surface, face, rng.normal(size=(len(face), 3)))
+    simulation = _free_particles(surface, settings, face, bary, velocity, GEODESIC_FRAMES / revolution)
+    wall_seconds, x, v = _record_paths(simulation)
+    plane_normal = np.cross(x[0], v[0])
+    plane_normal /= np.linalg.norm(plane_normal, axis=1, keepdims=True)
+    returned = np.linalg.norm(x[-1] - x[0], axis=1)
+    errors = {
+        "return_distance": float(np.sqrt(np.mean(returned**2))),
+        "return_distance_max": float(returned.max()),
+        "great_circle_deviation": float(np.abs(np.einsum("fnd,nd->fn", x, plane_normal)).max()),
+        "speed_drift": float(np.abs(np.linalg.norm(v, axis=2) / GEODESIC_SPEED - 1.0).max()),
+    }
+    return CaseResult("geodesic_sphere", settings, errors["return_distance"], errors, wall_seconds,
+                      simulation.stats.steps, {"segments": 2 * rings, "rings": rings,
+                                               "faces": surface.stats.face_count,
+                                               "particles": simulation.particles.particle_count,
+                                               "simulated_seconds": simulation.time})
+
+
+def torus_geodesics(x0: np.ndarray, v0: np.ndarray, times: np.ndarray, major: float = TORUS_MAJOR_RADIUS,
+                    minor: float = TORUS_MINOR_RADIUS) -> np.ndarray:
+    """Positions (len(times), N, 3) along the geodesics of the smooth torus of
+    :func:`flowtex.primitives.torus` from points x0 (N, 3) with velocities v0 (N, 3), both
+    projected onto it first, integrated to 1e-10.
+
+    With rho = R + r cos(theta) the metric is r^2 dtheta^2 + rho^2 dphi^2, and the geodesics
+    solve theta'' = -(rho sin(theta) / r) phi'^2, phi'' = 2 r sin(theta) theta' phi' / rho.
+    """
+    from scipy.integrate import solve_ivp
+
+    phi = np.arctan2(-x0[:, 2], x0[:, 0])
+    theta = np.arctan2(x0[:, 1], np.hypot(x0[:, 0], x0[:, 2]) - major)
+    rho = major + minor * np.cos(theta)
+    e_theta = minor * np.stack([-np.sin(theta) * np.cos(phi), np.cos(theta), np.sin(theta) * np.sin(phi)], axis=1)
+    e_phi = rho[:, None] * np.stack([-np.sin(phi), np.zeros_like(phi), -np.cos(phi)], axis=1)
+    theta_rate = np.einsum("nd,nd->n", v0, e_theta) / minor**2
+    phi_rate = np.einsum("nd,nd->n", v0, e_phi) / rho**2
+    # the tangent part of v0, rescaled to its full speed
+    scale = np.linalg.norm(v0, axis=1) / np.hypot(minor * theta_rate, rho * phi_rate)
+
+    def rates(_t, y):
+        theta, phi, theta_rate, phi_rate = y.reshape(4, -1)
+        rho = major + minor * np.cos(theta)
+        return np.concatenate([theta_rate, phi_rate, -(rho * np.sin(theta) / minor) * phi_rate**2,
+                               2.0 * minor * np.sin(theta) * theta_rate * phi_rate / rho])
+
+    start = np.concatenate([theta, phi, scale * theta_rate, scale * phi_rate])
+    solution = solve_ivp(rates, (0.0, times[-1]), start, t_eval=times, method="DOP853", rtol=1e-10, atol=1e-12)
+    theta, phi = solution.y[: len(x0)].T, solution.y[len(x0): 2 * len(x0)].T
+    rho = major + minor * np.cos(theta)
+    return np.stack([rho * np.cos(phi), minor * np.sin(theta), -rho * np.sin(phi)], axis=-1)
+
+
+# Geodesics that reach the torus's inner, saddle-shaped half separate from their neighbours
+# exponentially, so where they end is ill-conditioned (measured: random starts end 1.5 r and
+# 0.7 r (rms) from their smooth geodesics after one revolution on 1000 and 4000 faces). Those whose Clairaut constant rho cos(psi)
+# exceeds R + r/4 wind about the outer equator and stay where the curvature is positive.
+OUTER_CLAIRAUT_MIN = TORUS_MAJOR_RADIUS + 0.25 * TORUS_MINOR_RADIUS
+
+
+def _outer_geodesic_starts(surface: Surface, count: int, rng: np.random.Generator):
+    """Faces, barycentrics and velocities of ``count`` geodesics winding about the outer
+    equator: random points of the outer half, headings with random Clairaut constants c in
+    [OUTER_CLAIRAUT_MIN, rho], either way along and across the tube."""
+    face, bary, x = _random_points(surface, 4 * count, rng)
+    rho = np.hypot(x[:, 0], x[:, 2])
+    keep = np.flatnonzero(rho > OUTER_CLAIRAUT_MIN + 0.05 * TORUS_MINOR_RADIUS)[:count]
+    face, bary, x, rho = face[keep], bary[keep], x[keep], rho[keep]
+    phi = np.arctan2(-x[:, 2], x[:, 0])
+    theta = np.arctan2(x[:, 1], rho - TORUS_MAJOR_RADIUS)
+    along = np.stack([-np.sin(phi), np.zeros_like(phi), -np.cos(phi)], axis=1)
+    across = np.stack([-np.sin(theta) * np.cos(phi), np.cos(theta), np.sin(theta) * np.sin(phi)], axis=1)
+    clairaut = rng.uniform(OUTER_CLAIRAUT_MIN, rho)
+    cos_heading = clairaut / rho
+    sin_heading = np.sqrt(1.0 - cos_heading**2) * rng.choice([-1.0, 1.0], size=len(keep))
+    sign = rng.choice([-1.0, 1.0], size=len(keep))[:, None]
+    direction = sign * (cos_heading[:, None] * along + sin_heading[:, None] * across)
+    return face, bary, _tangent(surface, face, direction)
+
+
+def geodesic_torus(settings: Settings, device) -> CaseResult:
+    """Free particles on a torus (R = 1, r = 0.4) winding about its outer equator, each for the
+    time one revolution along the outer equator takes, against the geodesics of the smooth torus
+    integrated to 1e-10; also
+    Clairaut's invariant (the angular momentum about the axis, conserved along every geodesic
+    of a surface of revolution). The mesh is refined with the particle count (about two faces a
+    particle)."""
+    rings = max(8, round(math.sqrt(0.4 * settings.particle_count)))
+    segments = round(2.5 * rings)
+    surface = Surface.from_mesh(torus(TORUS_MAJOR_RADIUS, TORUS_MINOR_RADIUS, segments, rings), device=device)
+    revolution = 2.0 * math.pi * (TORUS_MAJOR_RADIUS + TORUS_MINOR_RADIUS) / GEODESIC_SPEED
+    face, bary, velocity = _outer_geodesic_starts(surface, settings.particle_count, np.random.default_rng(2))
+    simulation = _free_particles(surface, settings, face, bary, velocity, GEODESIC_FRAMES / revolution)
+    wall_seconds, x, v = _record_paths(simulation)
+    times = revolution * np.arange(GEODESIC_FRAMES + 1) / GEODESIC_FRAMES
+    exact = torus_geodesics(x[0], v[0], times)
+    apart = np.linalg.norm(x[-1] - exact[-1], axis=1) / TORUS_MINOR_RADIUS
+    # angular momentum about the axis (y), per unit speed and outer radius
+    clairaut = np.cross(x, v)[..., 1] / (GEODESIC_SPEED * (TORUS_MAJOR_RADIUS + TORUS_MINOR_RADIUS))
+    errors = {
+        "geodesic_distance": float(np.sqrt(np.mean(apart**2))),
+        "geodesic_distance_max": float(apart.max()),
+        "clairaut_drift": float(np.abs(clairaut - clairaut[0]).max()),
+        "speed_drift": float(np.abs(np.linalg.norm(v, axis=2) / GEODESIC_SPEED - 1.0).max()),
+    }
+    return CaseResult("geodesic_torus", settings, errors["geodesic_distance"], errors, wall_seconds,
+                      simulation.stats.steps, {"segments": segments, "rings": rings,
+                                               "faces": surface.stats.face_count,
+                                               "particles": simulation.particles.particle_count,
+                                               "simulated_seconds": simulation.time})
