@@ -175,7 +175,7 @@ def particles_at(surface: Surface, scene: Scene, face: np.ndarray, bary: np.ndar
     gravity = np.asarray(scene.gravity, dtype=np.float64) / mpu
     x = surface_points(surface, face, bary)
     h = SMOOTHING_PER_SPACING * spacing
-    unit_density = _unit_mass_density(x, surface.host_face_normal[face], h)
+    unit_density = unit_mass_density(x, surface.host_face_normal[face], h)
     host = _fluid_constants(scene.fluids, gravity, mpu)
     mass = np.array([
         host["rest_density"][f] / np.percentile(unit_density[fluid == f], 75) for f in range(len(scene.fluids))
@@ -228,7 +228,7 @@ def surface_points(surface: Surface, face: np.ndarray, bary: np.ndarray) -> np.n
     return np.einsum("nk,nkd->nd", bary, corners)
 
 
-def _unit_mass_density(x: np.ndarray, normal: np.ndarray, h: float) -> np.ndarray:
+def unit_mass_density(x: np.ndarray, normal: np.ndarray, h: float) -> np.ndarray:
     """SPH density of unit-mass particles, with the solver's kernel and facing rule."""
     tree = cKDTree(x)
     pairs = tree.query_pairs(h, output_type="ndarray")

@@ -499,3 +499,124 @@ def geodesic_torus(settings: Settings, device) -> CaseResult:
                                                "faces": surface.stats.face_count,
                                                "particles": simulation.particles.particle_count,
                                                "simulated_seconds": simulation.time})
+
+
+# ---------------------------------------------------------------- dye transport
+
+ROTATION_RATE = 1.0           # omega [rad/s]: one turn takes 2 pi s
+ROTATION_AXIS = (0.2, 0.0, 1.0)  # tilted off the mesh's axes; carries the blob over both poles and the seam
+BLOB_RADIUS = 0.7             # geodesic radius of the dye cap on the unit sphere: 12% of its area
+ROTATION_SOUND_SPEED = 10.0   # ten times the equator's speed: the pressure that holds the rotation is 0.5%
+# The sphere is filled at 5% above rest density, a background pressure: with pressure floored
+# at zero, fluid below rest density would not resist the outward drift of the rotation.
+ROTATION_COMPRESSION = 1.05
+ROTATION_FRAMES = 24
+# Poisson-disk samples are disordered: left as they are, their pressure noise sets the fluid
+# jittering at half its speed, which stirs the dye. Before the turn the fluid relaxes at rest
+# under drag (e^-10 of the noise's energy is left), as SPH set-ups customarily do.
+RELAX_SECONDS = 2.0
+RELAX_DRAG = 5.0
+DYE_RESOLUTION = 128
+
+
+def dye_rotation(settings: Settings, device) -> CaseResult:
+    """A cap of dyed fluid in a sphere full of clear fluid, all turning as a solid body once
+    about a tilted axis: the baked dye must come back as it was, and each fluid's total dye
+    (its baked fraction integrated over the surface) must stay what it was.
+
+    flowtex's particles carry whole fluids, not dye concentrations, so the blob is a cap whose
+    edge the baker's kernel smooths over a smoothing length, not a cosine bell. The rotation is
+    held by the fluid's own pressure (the steady solution of a turning film on a sphere), not
+    prescribed; the dye's texture is the baker's per-fluid fraction at each texel, before it is
+    quantised to 8 bits.
+    """
+    from flowtex.baker import Baker
+    from flowtex.particles import seed_particles, unit_mass_density
+    from flowtex.scene import Source
+    from flowtex.texels import build_texel_map
+
+    rings = max(8, round(math.sqrt(settings.particle_count / 2)))
+    mesh = uv_sphere(1.0, segments=2 * rings, rings=rings)
+    surface = Surface.from_mesh(mesh, device=device)
+    everywhere = Source(kind="sphere", center=(0.0, 0.0, 0.0), radius=2.0)
+    clear = Fluid(name="clear", drag=0.0, color=(0.9, 0.9, 0.9), source=everywhere)
+    dye = dataclasses.replace(clear, name="dye", color=(0.8, 0.1, 0.1))
+    placed, start = seed_particles(surface, _scene(settings, [clear], gravity=(0.0, 0.0, 0.0)))
+    face, bary, x = start.particle_face.numpy(), start.particle_bary.numpy(), start.particle_x.numpy()
+    axis = np.asarray(ROTATION_AXIS) / np.linalg.norm(ROTATION_AXIS)
+    blob_centre = np.cross(axis, [0.0, 1.0, 0.0])
+    blob_centre /= np.linalg.norm(blob_centre)
+
+    def dyed(x: np.ndarray) -> np.ndarray:
+        angle = np.arccos(np.clip(x @ blob_centre / np.linalg.norm(x, axis=1), -1.0, 1.0))
+        return (angle < BLOB_RADIUS).astype(np.int32)
+
+    fps = ROTATION_FRAMES * ROTATION_RATE / (2 * math.pi)
+    scene = _scene(settings, [clear, dye], gravity=(0.0, 0.0, 0.0), fps=fps, frames=ROTATION_FRAMES,
+                   resolution=DYE_RESOLUTION)
+    particles, state = particles_at(surface, scene, face, bary, dyed(x), placed.spacing)
+    particles = _with_sound_speed(particles, ROTATION_SOUND_SPEED)
+    mean_unit_density = unit_mass_density(x, surface.host_face_normal[face], particles.smoothing_length).mean()
+    mass = np.full(2, ROTATION_COMPRESSION * particles.host_fluid["rest_density"][0] / mean_unit_density)
+    particles = dataclasses.replace(particles, fluid_mass=wp.array(mass, dtype=wp.float32, device=surface.device),
+                                    host_fluid={**particles.host_fluid, "mass": mass})
+    simulation = Simulation(surface, particles, state, scene)
+    particles.fluid_drag.fill_(RELAX_DRAG)
+    _run_frames(simulation, round(RELAX_SECONDS * fps))
+    particles.fluid_drag.zero_()
+    # the dye and the turn start from the relaxed fluid
+    x = simulation.state.particle_x.numpy().astype(np.float64)
+    particle_fluid = dyed(x)
+    particles.particle_fluid.assign(particle_fluid)
+    turning = ROTATION_RATE * np.cross(axis, x)
+    simulation.state.particle_v.assign(
+        _tangent_speed(surface, simulation.state.particle_face.numpy(), turning).astype(np.float32))
+    steps_before = simulation.stats.steps
+
+    texel_map = build_texel_map(surface.host_face_uvs, DYE_RESOLUTION, device=surface.device)
+    baker = Baker(surface, particles, texel_map, scene, mesh)
+    texel_face = texel_map.texel_face.numpy()[baker.covered]
+    texel_area = np.sqrt(np.linalg.det(surface.face_metric.numpy()[texel_face].astype(np.float64))) \
+        / DYE_RESOLUTION**2
+
+    def baked_dye() -> np.ndarray:
+        baker.gather(simulation.state)
+        return baker.texel_fluid_fraction.numpy().astype(np.float64).copy()
+
+    before = baked_dye()
+    wall_seconds = _run_frames(simulation, ROTATION_FRAMES)
+    after = baked_dye()
+    totals_before, totals_after = texel_area @ before, texel_area @ after
+    volume = np.bincount(particle_fluid, minlength=2) * mass / particles.host_fluid["rest_density"]
+    weight = np.sqrt(texel_area)
+    x_end = simulation.state.particle_x.numpy().astype(np.float64)
+    errors = {
+        "dye_l2": float(np.linalg.norm(weight * (after[:, 1] - before[:, 1])) / np.linalg.norm(weight * before[:, 1])),
+        "dye_conservation": float(np.abs(totals_after / totals_before - 1.0).max()),
+        "dye_total": float(np.abs(totals_before / volume - 1.0).max()),
+        # how far the particles end from where the turn started them, in radii
+        "position_rms": float(np.sqrt(np.mean(np.sum((x_end - x) ** 2, axis=1)))),
+    }
+    return CaseResult("dye_rotation", settings, errors["dye_l2"], errors, wall_seconds,
+                      simulation.stats.steps - steps_before, {
+                          "spacing": particles.spacing, "smoothing_length": particles.smoothing_length,
+                          "particles": particles.particle_count, "dye_particles": int(particle_fluid.sum()),
+                          "segments": 2 * rings, "rings": rings, "resolution": DYE_RESOLUTION,
+                          "relax_seconds": RELAX_SECONDS,
+                      })
+
+
+def _tangent_speed(surface: Surface, face: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    normal = surface.host_face_normal[face]
+    return velocity - np.einsum("nd,nd->n", velocity, normal)[:, None] * normal
+
+
+CASES: dict[str, Callable[[Settings, str], CaseResult]] = {
+    "poiseuille_uniform": poiseuille_uniform,
+    "poiseuille_stretched": poiseuille_stretched,
+    "hydrostatic": hydrostatic,
+    "geodesic_sphere": geodesic_sphere,
+    "geodesic_torus": geodesic_torus,
+    "dye_rotation": dye_rotation,
+}
+"""Every validation case by name: ``CASES[name](settings, device)`` runs it."""

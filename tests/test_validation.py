@@ -1,0 +1,194 @@
+"""Validation cases with known answers (flowtex.validation): each case reproduces its answer
+within what was measured at the test size, and refining the case cuts the error where the method
+converges. Thresholds are the errors measured on the CPU (docs/ACCURACY.md) with a margin."""
+
+import dataclasses
+import functools
+import math
+
+import numpy as np
+import pytest
+
+from flowtex.validation import CASES, CaseResult, Settings, poiseuille_velocity, torus_geodesics
+
+SMALL = 500
+LARGE = 2000
+
+
+@functools.cache
+def run(name: str, device: str, *, solver: str = "neighbor", count: int = SMALL,
+        time_step_factor: float = 1.0) -> CaseResult:
+    return CASES[name](Settings(solver=solver, particle_count=count, time_step_factor=time_step_factor), device)
+
+
+# --- the analytic answers themselves ----------------------------------------------------------
+
+
+def test_poiseuille_series_starts_at_rest_holds_the_walls_and_settles_on_the_parabola():
+    y = np.linspace(0.0, 1.0, 41)
+    steady = 8.0 / 2.0 * y * (1.0 - y)
+    np.testing.assert_allclose(poiseuille_velocity(y, 0.0), 0.0, atol=2e-3)  # 50 terms of a series for 0
+    np.testing.assert_allclose(poiseuille_velocity(y, 5.0), steady, atol=1e-12)
+    np.testing.assert_allclose(poiseuille_velocity(np.array([0.0, 1.0]), 0.1), 0.0, atol=1e-12)
+    # in between it rises monotonically in time
+    middle = [poiseuille_velocity(np.array([0.5]), t)[0] for t in (0.05, 0.1, 0.2, 0.4)]
+    assert np.all(np.diff(middle) > 0) and middle[-1] < 1.0
+
+
+def test_torus_reference_geodesics_keep_speed_and_clairauts_constant_and_the_outer_equator():
+    rng = np.random.default_rng(0)
+    phi, theta = rng.uniform(0, 2 * np.pi, 20), rng.uniform(-1.0, 1.0, 20)
+    rho = 1.0 + 0.4 * np.cos(theta)
+    x0 = np.stack([rho * np.cos(phi), 0.4 * np.sin(theta), -rho * np.sin(phi)], axis=1)
+    along = np.stack([-np.sin(phi), np.zeros(20), -np.cos(phi)], axis=1)
+    across = np.stack([-np.sin(theta) * np.cos(phi), np.cos(theta), np.sin(theta) * np.sin(phi)], axis=1)
+    heading = rng.uniform(-np.pi, np.pi, 20)[:, None]
+    v0 = np.cos(heading) * along + np.sin(heading) * across
+    v0[0] = along[0]
+    x0[0] = [1.4 * np.cos(phi[0]), 0.0, -1.4 * np.sin(phi[0])]
+    times = np.linspace(0.0, 2 * np.pi * 1.4, 2000)
+    x = torus_geodesics(x0, v0, times)
+
+    speed = np.linalg.norm(np.diff(x, axis=0), axis=2) / np.diff(times)[:, None]
+    np.testing.assert_allclose(speed, 1.0, rtol=1e-4)  # chords of a unit-speed curve
+    clairaut = np.cross(x[1:-1], x[2:] - x[:-2])[..., 1] / (2 * np.diff(times)[0])
+    np.testing.assert_allclose(clairaut - clairaut[0], 0.0, atol=1e-4)
+    # the outer equator is a geodesic of length 2 pi 1.4: back where it started, never off it
+    np.testing.assert_allclose(x[:, 0, 1], 0.0, atol=1e-9)
+    np.testing.assert_allclose(x[-1, 0], x0[0], atol=1e-8)
+
+
+# --- every case -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_case_reports_finite_errors_its_wall_time_and_steps(device, name):
+    result = run(name, device)
+
+    assert result.case == name and result.settings.particle_count == SMALL
+    assert result.error == result.errors[next(iter(result.errors))]
+    assert all(math.isfinite(value) and value >= 0.0 for value in result.errors.values())
+    assert result.steps > 0 and 0.0 < result.wall_seconds
+    assert result.details["particles"] > 0.5 * SMALL
+
+
+# --- Poiseuille flow --------------------------------------------------------------------------
+
+
+def test_channel_flow_follows_the_transient_series_and_the_steady_parabola(device):
+    errors = run("poiseuille_uniform", device).errors
+
+    # measured 0.098 over the whole transient, 0.18 at the centre at 0.5 s: the paper's viscosity
+    # Laplacian is 15% weak on a square lattice at h = 2 spacings (docs/ACCURACY.md)
+    assert errors["velocity_l2"] < 0.13
+    assert errors["centre_speed"] < 0.25
+    # the flow stays parallel to the walls (measured 0.001)
+    assert errors["cross_flow_max"] < 0.01
+
+
+def test_exact_solver_never_reads_the_uv_map(device):
+    uniform, stretched = run("poiseuille_uniform", device), run("poiseuille_stretched", device)
+
+    assert uniform.errors == stretched.errors
+
+
+def test_stretched_uv_map_gives_the_field_solver_the_same_profile_in_world_units(device):
+    uniform = run("poiseuille_uniform", device, solver="field")
+    stretched = run("poiseuille_stretched", device, solver="field")
+
+    assert stretched.details["field_parameterisation"] == "bake"
+    # measured 0.082 and 0.075; 0.14 and 0.13 at the centre
+    for result in (uniform, stretched):
+        assert result.errors["velocity_l2"] < 0.11
+        assert result.errors["cross_flow_max"] < 0.02
+    # a Jacobian off by 2 in v alone makes 0.51 of the uniform case (measured)
+    assert abs(stretched.errors["velocity_l2"] - uniform.errors["velocity_l2"]) < 0.02
+    assert abs(stretched.errors["centre_speed"] - uniform.errors["centre_speed"]) < 0.03
+
+
+# --- hydrostatic rest ------------------------------------------------------------------------
+
+
+def test_basin_settles_to_a_hydrostatic_profile(device):
+    result = run("hydrostatic", device)
+
+    # pressure grows linearly with the weight above (measured 0.105 off the fitted line)
+    assert result.errors["pressure_shape_l2"] < 0.15
+    # spurious velocities after 1 s, in units of sqrt(g D) (measured 0.0053 rms, 0.017 at most)
+    assert result.errors["velocity_rms"] < 0.01
+    assert result.errors["velocity_max"] < 0.03
+
+
+def test_paper_pressure_force_holds_the_fluid_at_twice_the_weight_of_the_column(device):
+    # -sum m_j (p_i + p_j) / (2 rho_i rho_j) grad W is half the pressure gradient where
+    # sum m_j / rho_j grad W = 0 (inside the fluid), and the lattice's spiky gradient is another
+    # 13% weak at h = 2 spacings: 2.3 expected, 2.48 measured. A corrected pressure force makes
+    # this 1.2; update docs/ACCURACY.md with this test.
+    assert 2.1 < run("hydrostatic", device).details["pressure_over_weight"] < 2.8
+
+
+# --- geodesics ------------------------------------------------------------------------------
+
+
+def test_free_particles_on_a_sphere_come_back_round_their_great_circles(device):
+    errors = run("geodesic_sphere", device).errors
+
+    # measured 0.048 rms, 0.19 at most (paths past the pole fans), in radii
+    assert errors["return_distance"] < 0.065
+    assert errors["great_circle_deviation"] < 0.25
+    assert errors["speed_drift"] < 1e-5
+
+
+def test_free_particles_on_a_torus_follow_its_geodesics(device):
+    errors = run("geodesic_torus", device).errors
+
+    # measured 0.24 rms of the tube radius after one revolution, Clairaut's constant within 0.12
+    assert errors["geodesic_distance"] < 0.32
+    assert errors["clairaut_drift"] < 0.16
+    assert errors["speed_drift"] < 1e-5
+
+
+@pytest.mark.parametrize("name", ["geodesic_sphere", "geodesic_torus"])
+def test_geodesic_error_falls_on_a_finer_mesh(device, name):
+    coarse, fine = run(name, device), run(name, device, count=LARGE)
+
+    # four times the faces cut the error by 3 (measured 0.34 and 0.33 of the coarse error)
+    assert fine.error < 0.5 * coarse.error
+    assert fine.details["faces"] > 3 * coarse.details["faces"]
+
+
+def test_time_step_factor_scales_the_steps_and_leaves_the_settled_state_alone(device):
+    default, halved = run("hydrostatic", device), run("hydrostatic", device, time_step_factor=0.5)
+
+    # about 50 substeps a frame, so rounding up to whole substeps hardly shows
+    assert 1.9 < halved.steps / default.steps < 2.1
+    assert halved.errors["pressure_shape_l2"] == pytest.approx(default.errors["pressure_shape_l2"], rel=0.25)
+
+
+# --- dye transport ----------------------------------------------------------------------------
+
+
+def test_dye_turned_once_round_the_sphere_comes_back_and_is_conserved(device):
+    errors = run("dye_rotation", device).errors
+
+    # measured 0.30 of the blob's l2 norm; each fluid's dye kept to 5e-4 and baked to 1.3% of
+    # the particles' volume
+    assert errors["dye_l2"] < 0.4
+    assert errors["dye_conservation"] < 0.005
+    assert errors["dye_total"] < 0.03
+
+
+def test_dye_error_falls_with_more_particles(device):
+    coarse, fine = run("dye_rotation", device), run("dye_rotation", device, count=LARGE)
+
+    # measured 0.46 of the coarse error at four times the particles (first order in h)
+    assert fine.error < 0.7 * coarse.error
+    assert fine.errors["dye_conservation"] < 0.005
+
+
+def test_settings_are_what_a_study_sweeps():
+    fields = {f.name: f.default for f in dataclasses.fields(Settings)}
+
+    assert fields == {"solver": "neighbor", "particle_count": 2000, "field_resolution": 256, "time_step_factor": 1.0}
+    assert set(CASES) == {"poiseuille_uniform", "poiseuille_stretched", "hydrostatic", "geodesic_sphere",
+                          "geodesic_torus", "dye_rotation"}
