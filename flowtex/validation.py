@@ -59,6 +59,11 @@ WALL_DRAG = 1.0e6
 WALL_ROWS = 3
 
 
+def _wall_of(fluid: Fluid) -> Fluid:
+    """The frozen wall fluid beside ``fluid``: its constants, and a drag that holds it still."""
+    return dataclasses.replace(fluid, name="wall", drag=WALL_DRAG)
+
+
 def _scene(settings: Settings, fluids: list[Fluid], **values) -> Scene:
     """The case's scene with the study's numerical settings; mesh units are metres."""
     scene = Scene(fluids=fluids, solver=settings.solver, field_resolution=settings.field_resolution,
@@ -173,6 +178,13 @@ def _lattice_spacing(particle_count: int, fluid_area: float, wall_length: float)
 
 
 def _run_poiseuille(settings: Settings, device, *, stretched: bool, name: str) -> CaseResult:
+    """The channel: a slug of fluid 3 widths long with free ends in a mesh 4 widths long, walls
+    of frozen particles along both sides, driven by the scene's gravity along the channel.
+
+    A periodic channel would need a force whose work round the loop is not zero; gravity is
+    uniform, so the flow direction is left open and the profile is measured on the fluid within
+    half a width of the slug's middle, where the flow is that of an endless channel.
+    """
     rows = max(4, round(CHANNEL_WIDTH / _lattice_spacing(settings.particle_count, SLUG_LENGTH * CHANNEL_WIDTH,
                                                           2 * CHANNEL_LENGTH)))
     spacing = CHANNEL_WIDTH / rows
@@ -190,15 +202,14 @@ def _run_poiseuille(settings: Settings, device, *, stretched: bool, name: str) -
     in_wall = np.abs(row_y) >= half - 1e-9 * spacing
     column_x = spacing * (np.arange(round(CHANNEL_LENGTH / spacing)) + 0.5) - 0.5 * CHANNEL_LENGTH
     x, y = (grid.ravel() for grid in np.meshgrid(column_x, row_y, indexing="xy"))
-    wall = np.repeat(in_wall, len(column_x))
-    keep = wall | (np.abs(x) < 0.5 * SLUG_LENGTH)
+    walled = np.repeat(in_wall, len(column_x))
+    keep = walled | (np.abs(x) < 0.5 * SLUG_LENGTH)
     xy = np.stack([x[keep], y[keep]], axis=1)
-    fluid = wall[keep].astype(np.int32)
+    fluid = walled[keep].astype(np.int32)
     face, bary = _locate_on_rectangle(CHANNEL_LENGTH, height, divisions_x, divisions_y, xy)
 
     liquid = Fluid(name="liquid", viscosity=CHANNEL_VISCOSITY, drag=0.0)
-    wall = dataclasses.replace(liquid, name="wall", drag=WALL_DRAG)
-    scene = _scene(settings, [liquid, wall], gravity=(CHANNEL_FORCE, 0.0, 0.0), fps=CHANNEL_FPS,
+    scene = _scene(settings, [liquid, _wall_of(liquid)], gravity=(CHANNEL_FORCE, 0.0, 0.0), fps=CHANNEL_FPS,
                    frames=CHANNEL_FRAMES)
     particles, state = particles_at(surface, scene, face, bary, fluid, spacing)
     particles = _with_sound_speed(particles, CHANNEL_SOUND_SPEED)
@@ -225,7 +236,7 @@ def _run_poiseuille(settings: Settings, device, *, stretched: bool, name: str) -
     errors = {
         "velocity_l2": float(np.sqrt(np.mean(np.concatenate(squared_errors)))) / u_max,
         "steady_profile_l2": _relative_l2(final["u"], final["exact"], u_max),
-        "centre_speed": float(abs(np.interp(half, *_sorted(final["y"], final["u"])) - final["exact"].max()) / u_max),
+        "centre_speed": float(abs(np.mean((final["u"] - final["exact"])[np.abs(final["y"] - half) < spacing]))) / u_max,
         "cross_flow_max": float(max(cross_flow)) / u_max,
     }
     return CaseResult(name, settings, errors["velocity_l2"], errors, wall_seconds, simulation.stats.steps, {
@@ -234,11 +245,6 @@ def _run_poiseuille(settings: Settings, device, *, stretched: bool, name: str) -
         "reynolds": u_max * CHANNEL_WIDTH / CHANNEL_VISCOSITY, "mach": u_max / CHANNEL_SOUND_SPEED,
         "simulated_seconds": simulation.time, "field_parameterisation": parameterisation,
     })
-
-
-def _sorted(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    order = np.argsort(x)
-    return x[order], y[order]
 
 
 def poiseuille_uniform(settings: Settings, device) -> CaseResult:
@@ -282,8 +288,8 @@ def hydrostatic(settings: Settings, device) -> CaseResult:
     row_y = spacing * np.arange(-(WALL_ROWS - 1), round(top / spacing))
     x, y = (grid.ravel() for grid in np.meshgrid(column_x, row_y, indexing="xy"))
     tolerance = 1e-9 * spacing
-    wall = (x <= tolerance) | (x >= BASIN_WIDTH - tolerance) | (y <= tolerance)
-    keep = wall | (y < BASIN_DEPTH)
+    walled = (x <= tolerance) | (x >= BASIN_WIDTH - tolerance) | (y <= tolerance)
+    keep = walled | (y < BASIN_DEPTH)
     lower = np.array([column_x[0], row_y[0]]) - 0.5 * spacing
     upper = np.array([column_x[-1], row_y[-1]]) + 0.5 * spacing
     size = upper - lower
@@ -291,27 +297,26 @@ def hydrostatic(settings: Settings, device) -> CaseResult:
     surface = Surface.from_mesh(rectangle(size[0], size[1], *divisions), device=device)
     xy = np.stack([x[keep], y[keep]], axis=1)
     face, bary = _locate_on_rectangle(size[0], size[1], *divisions, xy - 0.5 * (lower + upper))
-    fluid = wall[keep].astype(np.int32)
+    fluid = walled[keep].astype(np.int32)
 
     water = Fluid(name="water")
-    scene = _scene(settings, [water, dataclasses.replace(water, name="wall", drag=WALL_DRAG)],
+    scene = _scene(settings, [water, _wall_of(water)],
                    gravity=(0.0, -BASIN_GRAVITY, 0.0), fps=BASIN_FPS, frames=BASIN_FRAMES)
     particles, state = particles_at(surface, scene, face, bary, fluid, spacing)
     particles = _with_sound_speed(particles, BASIN_SOUND_SPEED)
     simulation = Simulation(surface, particles, state, scene)
     wall_seconds = _run_frames(simulation, BASIN_FRAMES)
 
-    water = fluid == 0
-    centre = 0.5 * (lower + upper)
-    x_end = simulation.state.particle_x.numpy()[water, :2].astype(np.float64) + centre
-    speed = np.linalg.norm(simulation.state.particle_v.numpy()[water], axis=1)
-    rho = simulation.state.particle_rho.numpy()[water].astype(np.float64)
+    is_water = fluid == 0
+    x_end = simulation.state.particle_x.numpy()[is_water, :2].astype(np.float64) + 0.5 * (lower + upper)
+    speed = np.linalg.norm(simulation.state.particle_v.numpy()[is_water], axis=1)
+    rho = simulation.state.particle_rho.numpy()[is_water].astype(np.float64)
     pressure = particles.host_fluid["stiffness"][0] * np.maximum(rho - particles.host_fluid["rest_density"][0], 0.0)
     above = np.clip(0.5 + (x_end[None, :, 1] - x_end[:, None, 1]) / spacing, 0.0, 1.0)
     np.fill_diagonal(above, 0.5)
     weight = BASIN_GRAVITY * particles.host_fluid["mass"][0] / BASIN_WIDTH
     exact = weight * above.sum(axis=1)
-    bottom_pressure = weight * water.sum()
+    bottom_pressure = weight * is_water.sum()
     # two spacings from the side walls, where the fluid has whole neighbourhoods beside it
     inner = (x_end[:, 0] > 2 * spacing) & (x_end[:, 0] < BASIN_WIDTH - 2 * spacing)
     scale = float(pressure[inner] @ exact[inner] / (exact[inner] @ exact[inner]))
@@ -345,10 +350,15 @@ def _random_points(surface: Surface, count: int, rng: np.random.Generator) -> tu
     return SurfaceSampler(surface, rng).sample(faces, surface.host_face_area[faces], count)
 
 
+def _in_face_planes(surface: Surface, face: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """``vectors`` (N, 3) less their parts along the normals of ``face`` (N,)."""
+    normal = surface.host_face_normal[face]
+    return vectors - np.einsum("nd,nd->n", vectors, normal)[:, None] * normal
+
+
 def _tangent(surface: Surface, face: np.ndarray, direction: np.ndarray) -> np.ndarray:
     """``direction`` (N, 3) laid into the planes of ``face`` and scaled to GEODESIC_SPEED."""
-    normal = surface.host_face_normal[face]
-    direction = direction - np.einsum("nd,nd->n", direction, normal)[:, None] * normal
+    direction = _in_face_planes(surface, face, direction)
     return GEODESIC_SPEED * direction / np.linalg.norm(direction, axis=1, keepdims=True)
 
 
@@ -570,7 +580,7 @@ def dye_rotation(settings: Settings, device) -> CaseResult:
     particles.particle_fluid.assign(particle_fluid)
     turning = ROTATION_RATE * np.cross(axis, x)
     simulation.state.particle_v.assign(
-        _tangent_speed(surface, simulation.state.particle_face.numpy(), turning).astype(np.float32))
+        _in_face_planes(surface, simulation.state.particle_face.numpy(), turning).astype(np.float32))
     steps_before = simulation.stats.steps
 
     texel_map = build_texel_map(surface.host_face_uvs, DYE_RESOLUTION, device=surface.device)
@@ -604,11 +614,6 @@ def dye_rotation(settings: Settings, device) -> CaseResult:
                           "segments": 2 * rings, "rings": rings, "resolution": DYE_RESOLUTION,
                           "relax_seconds": RELAX_SECONDS,
                       })
-
-
-def _tangent_speed(surface: Surface, face: np.ndarray, velocity: np.ndarray) -> np.ndarray:
-    normal = surface.host_face_normal[face]
-    return velocity - np.einsum("nd,nd->n", velocity, normal)[:, None] * normal
 
 
 CASES: dict[str, Callable[[Settings, str], CaseResult]] = {
