@@ -312,10 +312,8 @@ def hydrostatic(settings: Settings, device) -> CaseResult:
     speed = np.linalg.norm(simulation.state.particle_v.numpy()[is_water], axis=1)
     rho = simulation.state.particle_rho.numpy()[is_water].astype(np.float64)
     pressure = particles.host_fluid["stiffness"][0] * np.maximum(rho - particles.host_fluid["rest_density"][0], 0.0)
-    above = np.clip(0.5 + (x_end[None, :, 1] - x_end[:, None, 1]) / spacing, 0.0, 1.0)
-    np.fill_diagonal(above, 0.5)
     weight = BASIN_GRAVITY * particles.host_fluid["mass"][0] / BASIN_WIDTH
-    exact = weight * above.sum(axis=1)
+    exact = weight * _count_above(x_end[:, 1], spacing)
     bottom_pressure = weight * is_water.sum()
     # two spacings from the side walls, where the fluid has whole neighbourhoods beside it
     inner = (x_end[:, 0] > 2 * spacing) & (x_end[:, 0] < BASIN_WIDTH - 2 * spacing)
@@ -334,6 +332,19 @@ def hydrostatic(settings: Settings, device) -> CaseResult:
         "pressure_over_weight": scale,
         "simulated_seconds": simulation.time,
     })
+
+
+def _count_above(height: np.ndarray, spacing: float) -> np.ndarray:
+    """Per particle, how many particles lie above it: those more than half a spacing higher
+    count whole, those within half a spacing of its height (itself too) count by
+    clip(1/2 + (y_j - y_i) / spacing, 0, 1)."""
+    order = np.sort(height)
+    prefix = np.concatenate([[0.0], np.cumsum(order)])
+    low = np.searchsorted(order, height - 0.5 * spacing, side="left")
+    high = np.searchsorted(order, height + 0.5 * spacing, side="right")
+    near = high - low
+    ramp = near * (0.5 - height / spacing) + (prefix[high] - prefix[low]) / spacing
+    return (len(order) - high) + ramp
 
 
 # ---------------------------------------------------------------- geodesic motion
