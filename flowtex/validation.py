@@ -36,7 +36,7 @@ class Settings:
 
 @dataclass
 class CaseResult:
-    """What one run of a case measured."""
+    """What one run of a case measured; ``errors`` lists the headline ``error`` first."""
 
     case: str
     settings: Settings
