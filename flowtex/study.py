@@ -48,7 +48,6 @@ SCENE_STUDY_MAPS = ("mask", "stain")
 CSV_NAME = "study.csv"
 PLOT_NAME = "study.png"
 SOLVER_COLORS = {"neighbor": "tab:blue", "field": "tab:orange"}
-NO_TIME_STEP_FACTOR = "study: this flowtex's scenes have no time-step factor; use --time-step-factors 1"
 
 
 @dataclass(frozen=True)
@@ -217,7 +216,7 @@ class SceneCase:
 
         return Settings(solver=self.scene.solver, particle_count=self.scene.particle_count,
                         field_resolution=self.scene.field_resolution,
-                        time_step_factor=getattr(self.scene, "time_step_factor", 1.0))
+                        time_step_factor=self.scene.time_step_factor)
 
     def reference(self, device: str | None) -> CaseResult:
         """The reference bake's result, baked on first use."""
@@ -244,13 +243,9 @@ class SceneCase:
         return self._reference
 
     def scene_for(self, settings: Settings) -> Scene:
-        values = {"solver": settings.solver, "particle_count": settings.particle_count,
-                  "field_resolution": settings.field_resolution}
-        if scenes_have_time_step_factor():
-            values["time_step_factor"] = settings.time_step_factor
-        elif settings.time_step_factor != 1.0:
-            raise FlowtexError(NO_TIME_STEP_FACTOR)
-        return dataclasses.replace(self.scene, **values)
+        return dataclasses.replace(self.scene, solver=settings.solver, particle_count=settings.particle_count,
+                                   field_resolution=settings.field_resolution,
+                                   time_step_factor=settings.time_step_factor)
 
     def _bake(self, settings: Settings, device: str | None) -> tuple[CaseResult, dict[str, np.ndarray]]:
         from flowtex.bake import bake
@@ -287,10 +282,6 @@ class SceneCase:
 
         coverage = np.stack([read(f"mask_{fluid.name}") for fluid in scene.fluids], axis=1)
         return {"coverage": coverage, "stain": read("stain", channel=3)[:, None]}
-
-
-def scenes_have_time_step_factor() -> bool:
-    return any(f.name == "time_step_factor" for f in dataclasses.fields(Scene))
 
 
 def validation_case(name: str) -> CaseRunner:
@@ -348,8 +339,6 @@ def run_study(
         runner, default = case, Settings()
         name = name or getattr(case, "__name__", "case")
     elif isinstance(case, MeshData) or Path(case).is_file():
-        if not scenes_have_time_step_factor() and set(grid.time_step_factors) != {1.0}:
-            raise FlowtexError(NO_TIME_STEP_FACTOR)
         if name is None:
             mesh_name = Path(case.source if isinstance(case, MeshData) else case).stem.strip("<>")
             name = f"{mesh_name}:{Path(scene).stem if isinstance(scene, (str, os.PathLike)) else 'scene'}"

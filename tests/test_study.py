@@ -13,7 +13,7 @@ from flowtex.errors import FlowtexError
 from flowtex.mesh_io import write_obj
 from flowtex.primitives import plane
 from flowtex.scene import load_scene
-from flowtex.study import SceneCase, StudyGrid, observed_orders, pareto_front, run_study, scenes_have_time_step_factor
+from flowtex.study import SceneCase, StudyGrid, observed_orders, pareto_front, run_study
 from flowtex.validation import CaseResult, Settings
 
 SCENE_TOML = """\
@@ -148,15 +148,11 @@ def test_scene_error_is_zero_for_the_reference_settings_baked_again(scene_files)
     assert case(Settings("neighbor", 60, 32, 1.0), "cpu").error > 0.0
 
 
-def test_time_step_factor_reaches_the_scene_where_scenes_have_one(scene_files):
+def test_time_step_factor_reaches_the_scene(scene_files):
     mesh_path, scene_path = scene_files
     case = SceneCase(mesh_path, load_scene(scene_path), TINY_GRID.scene_reference(), name="wall")
     halved = Settings("field", 100, 64, 0.5)
-    if scenes_have_time_step_factor():
-        assert case.scene_for(halved).time_step_factor == 0.5
-    else:
-        with pytest.raises(FlowtexError, match="--time-step-factors 1"):
-            case.scene_for(halved)
+    assert case.scene_for(halved).time_step_factor == 0.5
     scene = case.scene_for(Settings("field", 100, 64, 1.0))
     assert (scene.solver, scene.particle_count, scene.field_resolution) == ("field", 100, 64)
     assert scene.maps == ("mask", "stain"), "a study bakes only the maps it compares"
