@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from flowtex.images import linear_to_srgb8, srgb_to_linear, to_8bit
+from flowtex.images import SRGB8_OF_LINEAR12, srgb_to_linear
 from flowtex.mesh_io import MeshData
 from flowtex.particles import ParticleModel
 from flowtex.scene import Scene
@@ -34,8 +34,6 @@ from flowtex.texels import TexelMap
 
 # The texel cells are coarsened beyond this many (64 MiB of cell starts).
 MAX_TEXEL_CELLS = 1 << 24
-# Flow-map colour of still fluid and of texels with none: zero in both directions.
-STILL_FLOW = (128, 128, 0)
 # Coverage is the SPH estimate of the fluid fraction (1 inside the fluid, 0 outside); alpha
 # rises smoothly between these fractions, so a lone particle leaves a faint mark and a film a
 # solid one with a soft edge about one smoothing length wide.
@@ -199,13 +197,275 @@ class TexelCells:
         )
 
 
-def smoothstep(edge0: float, edge1: float, x: np.ndarray) -> np.ndarray:
-    t = np.clip((x - edge0) / (edge1 - edge0), 0.0, 1.0)
+# The maps are composed in their own Warp module, compiled without fused multiply-adds: its
+# kernels then round as numpy's element-wise maths does (flowtex/images.py), so an image is the
+# same on every device. The splat keeps the default, as it has no host counterpart to match.
+COMPOSE_MODULE = wp.get_module(f"{__name__}.compose")
+wp.set_module_options({"fuse_fp": False}, module=COMPOSE_MODULE)
+
+# J^+ of a face, a 3D tangent velocity to a UV velocity
+mat23 = wp.types.matrix(shape=(2, 3), dtype=wp.float32)
+
+COVERAGE_START = wp.constant(COVERAGE_EDGE[0])
+COVERAGE_WIDTH = wp.constant(COVERAGE_EDGE[1] - COVERAGE_EDGE[0])
+
+
+@wp.func
+def coverage(fraction: float):
+    """Alpha of a fluid fraction: smoothstep from COVERAGE_EDGE[0] to COVERAGE_EDGE[1]."""
+    t = wp.clamp((fraction - COVERAGE_START) / COVERAGE_WIDTH, 0.0, 1.0)
     return t * t * (3.0 - 2.0 * t)
 
 
+@wp.func
+def unit_to_8bit(value: float):
+    """``images.to_8bit`` of one value: [0, 1] to 0..255, rounded to nearest."""
+    return wp.uint32(int(wp.clamp(value, 0.0, 1.0) * 255.0 + 0.5))
+
+
+@wp.func
+def encode_srgb8(srgb8_of_linear12: wp.array(dtype=wp.uint8), value: float):
+    """``images.linear_to_srgb8`` of one value, through the same 12-bit table."""
+    steps = float(srgb8_of_linear12.shape[0] - 1)
+    return wp.uint32(srgb8_of_linear12[int(wp.clamp(value, 0.0, 1.0) * steps + 0.5)])
+
+
+@wp.func
+def srgba8(srgb8_of_linear12: wp.array(dtype=wp.uint8), rgb: wp.vec3, alpha8: wp.uint32):
+    """Linear RGB as sRGB bytes and an 8-bit alpha in one word, R first in memory (little-endian)."""
+    r = encode_srgb8(srgb8_of_linear12, rgb[0])
+    g = encode_srgb8(srgb8_of_linear12, rgb[1])
+    b = encode_srgb8(srgb8_of_linear12, rgb[2])
+    return r | (g << wp.uint32(8)) | (b << wp.uint32(16)) | (alpha8 << wp.uint32(24))
+
+
+@wp.func
+def mixed_dye(fluid_fraction: wp.array2d(dtype=float), t: int, fluid_color: wp.array(dtype=wp.vec3), per_fluid: int):
+    """Linear RGB of texel ``t``: the fluids' colours mixed by their shares of its fraction, or
+    the one fluid's colour."""
+    if per_fluid == 0:
+        return fluid_color[0]
+    total = float(0.0)
+    for f in range(fluid_color.shape[0]):
+        total += fluid_fraction[t, f]
+    dye = wp.vec3(0.0)
+    for f in range(fluid_color.shape[0]):
+        dye += (fluid_fraction[t, f] / total) * fluid_color[f]
+    return dye
+
+
+@wp.kernel(module=COMPOSE_MODULE)
+def remember_dye(
+    texel_fraction: wp.array(dtype=float),
+    texel_fluid_fraction: wp.array2d(dtype=float),
+    fluid_color: wp.array(dtype=wp.vec3),
+    texel_dye: wp.array(dtype=wp.vec3),
+):
+    """The dye of the last frame that covered each texel: the colour map keeps it under zero
+    alpha once the fluid has gone, so filtering blends towards the dye rather than black."""
+    t = wp.tid()
+    if texel_fraction[t] > COVERAGE_START:
+        texel_dye[t] = mixed_dye(texel_fluid_fraction, t, fluid_color, 1)
+
+
+@wp.kernel(module=COMPOSE_MODULE)
+def accumulate_stain(
+    texel_trail: wp.array(dtype=float),
+    texel_trail_fluid: wp.array2d(dtype=float),
+    fluid_color: wp.array(dtype=wp.vec3),
+    per_fluid: int,
+    stain: wp.array(dtype=wp.vec4),
+):
+    """Stain, linear RGB and alpha: where the fluid's path covers a texel with alpha a, its colour
+    moves towards the passing dye, rgb <- rgb (1 - a) + dye a, and alpha keeps its maximum."""
+    t = wp.tid()
+    trail = texel_trail[t]
+    if trail > COVERAGE_START:
+        blend = coverage(trail)
+        dye = mixed_dye(texel_trail_fluid, t, fluid_color, per_fluid)
+        old = stain[t]
+        rgb = wp.vec3(old[0], old[1], old[2]) * (1.0 - blend) + dye * blend
+        stain[t] = wp.vec4(rgb[0], rgb[1], rgb[2], wp.max(old[3], blend))
+
+
+@wp.kernel(module=COMPOSE_MODULE)
+def dry_wetness(texel_trail: wp.array(dtype=float), decay: float, wetness: wp.array(dtype=float)):
+    """Wetness w <- max(w exp(-frame_dt / dry_time), coverage of the fluid's path this frame)."""
+    t = wp.tid()
+    w = wetness[t] * decay
+    trail = texel_trail[t]
+    if trail > COVERAGE_START:
+        w = wp.max(w, coverage(trail))
+    wetness[t] = w
+
+
+# The image kernels run one thread per image texel, which shows the baker texel image_source
+# names (itself, or the island texel its padding copies) or, at -1, the map's background.
+
+
+@wp.kernel(module=COMPOSE_MODULE)
+def compose_color_image(
+    image_source: wp.array(dtype=wp.int32),
+    texel_fraction: wp.array(dtype=float),
+    texel_dye: wp.array(dtype=wp.vec3),
+    fluid_color: wp.array(dtype=wp.vec3),
+    per_fluid: int,
+    srgb8_of_linear12: wp.array(dtype=wp.uint8),
+    image: wp.array(dtype=wp.uint32),
+):
+    """Colour map, RGBA: the dye in sRGB, alpha = coverage; beyond the padding the first fluid's
+    colour with zero alpha."""
+    i = wp.tid()
+    s = image_source[i]
+    dye = fluid_color[0]
+    alpha8 = wp.uint32(0)
+    if s >= 0:
+        if per_fluid:
+            dye = texel_dye[s]
+        fraction = texel_fraction[s]
+        if fraction > COVERAGE_START:
+            alpha8 = unit_to_8bit(coverage(fraction))
+    image[i] = srgba8(srgb8_of_linear12, dye, alpha8)
+
+
+@wp.kernel(module=COMPOSE_MODULE)
+def compose_stain_image(
+    image_source: wp.array(dtype=wp.int32),
+    stain: wp.array(dtype=wp.vec4),
+    fluid_color: wp.array(dtype=wp.vec3),
+    srgb8_of_linear12: wp.array(dtype=wp.uint8),
+    image: wp.array(dtype=wp.uint32),
+):
+    """Stain map, RGBA in sRGB; texels no fluid has reached (alpha 0) show the first fluid's
+    colour with zero alpha, as the colour map does."""
+    i = wp.tid()
+    s = image_source[i]
+    value = srgba8(srgb8_of_linear12, fluid_color[0], wp.uint32(0))
+    if s >= 0:
+        texel = stain[s]
+        if texel[3] > 0.0:
+            value = srgba8(srgb8_of_linear12, wp.vec3(texel[0], texel[1], texel[2]), unit_to_8bit(texel[3]))
+    image[i] = value
+
+
+@wp.kernel(module=COMPOSE_MODULE)
+def compose_wetness_image(image_source: wp.array(dtype=wp.int32), wetness: wp.array(dtype=float),
+                          image: wp.array(dtype=wp.uint8)):
+    """Wetness map, greyscale, 0 beyond the padding."""
+    i = wp.tid()
+    s = image_source[i]
+    value = wp.uint32(0)
+    if s >= 0:
+        value = unit_to_8bit(wetness[s])
+    image[i] = wp.uint8(value)
+
+
+@wp.kernel(module=COMPOSE_MODULE)
+def compose_mask_images(
+    image_source: wp.array(dtype=wp.int32),
+    texel_fraction: wp.array(dtype=float),
+    texel_fluid_fraction: wp.array2d(dtype=float),
+    per_fluid: int,
+    images: wp.array2d(dtype=wp.uint8),
+):
+    """One greyscale map per fluid f, the coverage of its own fraction where the fluid as a whole
+    covers the texel; thread (f, i)."""
+    f, i = wp.tid()
+    s = image_source[i]
+    value = wp.uint32(0)
+    if s >= 0:
+        fraction = texel_fraction[s]
+        if fraction > COVERAGE_START:
+            if per_fluid:
+                fraction = texel_fluid_fraction[s, f]
+            value = unit_to_8bit(coverage(fraction))
+    images[f, i] = wp.uint8(value)
+
+
+@wp.kernel(module=COMPOSE_MODULE)
+def compose_flow_image(
+    image_source: wp.array(dtype=wp.int32),
+    texel_fraction: wp.array(dtype=float),
+    texel_velocity: wp.array(dtype=wp.vec3),
+    texel_face: wp.array(dtype=wp.int32),
+    face_uv_of_velocity: wp.array(dtype=mat23),
+    speed_reference: float,
+    image: wp.array2d(dtype=wp.uint8),
+):
+    """Flow map, RGB: the fluid's mean velocity v = sum(w v_j) / phi taken to UV by the face's
+    J^+ = G^-1 J^T; RG = 0.5 + 0.5 direction min(1, |v| / speed_reference), B = 0; RG = 0.5
+    (still) where there is no fluid."""
+    i = wp.tid()
+    s = image_source[i]
+    rg = wp.vec2(0.5, 0.5)
+    if s >= 0:
+        fraction = texel_fraction[s]
+        if fraction > COVERAGE_START:
+            velocity = texel_velocity[s] / fraction
+            uv_velocity = face_uv_of_velocity[texel_face[s]] * velocity
+            strength = wp.clamp(wp.length(velocity) / speed_reference, 0.0, 1.0)
+            direction = uv_velocity / wp.max(wp.length(uv_velocity), 1e-20)
+            rg = wp.vec2(0.5) + 0.5 * direction * strength
+    image[i, 0] = wp.uint8(unit_to_8bit(rg[0]))
+    image[i, 1] = wp.uint8(unit_to_8bit(rg[1]))
+    image[i, 2] = wp.uint8(0)
+
+
+@wp.kernel(module=COMPOSE_MODULE)
+def compose_composite_image(
+    image_source: wp.array(dtype=wp.int32),
+    texel_fraction: wp.array(dtype=float),
+    texel_fluid_fraction: wp.array2d(dtype=float),
+    fluid_color: wp.array(dtype=wp.vec3),
+    per_fluid: int,
+    base_color: wp.array(dtype=wp.vec3),
+    srgb8_of_linear12: wp.array(dtype=wp.uint8),
+    image: wp.array2d(dtype=wp.uint8),
+):
+    """Composite map, RGB in sRGB: dye over the asset's base colour, mixed in linear light by the
+    coverage a, dye a + base (1 - a); black beyond the padding."""
+    i = wp.tid()
+    s = image_source[i]
+    rgb = wp.uint32(0)
+    if s >= 0:
+        mixed = base_color[s]
+        fraction = texel_fraction[s]
+        if fraction > COVERAGE_START:
+            alpha = coverage(fraction)
+            mixed = mixed_dye(texel_fluid_fraction, s, fluid_color, per_fluid) * alpha + mixed * (1.0 - alpha)
+        rgb = srgba8(srgb8_of_linear12, mixed, wp.uint32(0))
+    image[i, 0] = wp.uint8(rgb & wp.uint32(255))
+    image[i, 1] = wp.uint8((rgb >> wp.uint32(8)) & wp.uint32(255))
+    image[i, 2] = wp.uint8((rgb >> wp.uint32(16)) & wp.uint32(255))
+
+
+@dataclass(frozen=True)
+class ImageSlot:
+    """Where one map's 8-bit images lie in a frame's image buffer: ``offset`` [bytes], ``shape``
+    of the map's images as numpy sees them ((H, W), (H, W, C), or (fluids, H, W) for masks)."""
+
+    offset: int
+    shape: tuple[int, ...]
+
+    @property
+    def size(self) -> int:
+        return math.prod(self.shape)
+
+
+def image_slots(maps: tuple[str, ...], width: int, height: int, fluid_count: int) -> dict[str, ImageSlot]:
+    """One buffer holds a frame's images, so one copy brings them to the host; each map's slot
+    starts on a 16-byte boundary, so 32-bit texels stay aligned."""
+    shapes = {"color": (height, width, 4), "stain": (height, width, 4), "wetness": (height, width),
+              "mask": (fluid_count, height, width), "flow": (height, width, 3), "composite": (height, width, 3)}
+    slots, offset = {}, 0
+    for name in maps:
+        slots[name] = ImageSlot(offset, shapes[name])
+        offset += -(-slots[name].size // 16) * 16
+    return slots
+
+
 class Baker:
-    """Turns particle states into texture maps on one UV layout.
+    """Turns particle states into texture maps on one UV layout, on the surface's device.
 
     Args:
         surface: The surface the particles walk on.
@@ -224,75 +484,88 @@ class Baker:
         self.frame_dt = 1.0 / scene.fps
         self.dry_time = scene.dry_time
         self.fluid_names = [f.name for f in scene.fluids]
-        self.fluid_colors = particles.fluid_color_linear.astype(np.float32)
-        device = surface.device
+        self.device = device = surface.device
         self.texel_count = len(texel_map.covered)
         self.radius = particles.smoothing_length
         self.cells = TexelCells.build(surface, texel_map, self.radius)
         self.texel_x, self.texel_normal = self.cells.texel_x, self.cells.texel_normal
         # the baker's texels are in cell order; each image texel shows the covered texel it pads
-        # from, or the zero row K beyond the padding
-        self.covered = self.cells.covered
-        position = np.full(texel_map.width * texel_map.height, self.texel_count, dtype=np.int64)
-        position[self.covered] = np.arange(self.texel_count)
+        # from, or the map's background (-1) beyond the padding
+        covered = self.cells.covered
+        position = np.full(texel_map.width * texel_map.height, -1, dtype=np.int32)
+        position[covered] = np.arange(self.texel_count, dtype=np.int32)
         source = texel_map.pad_source
-        self._image_source = np.where(source >= 0, position[np.maximum(source, 0)], self.texel_count)
+        self.image_source = wp.array(np.where(source >= 0, position[np.maximum(source, 0)], -1).astype(np.int32),
+                                     dtype=wp.int32, device=device)
 
         self._poly6 = poly6_constant(self.radius)
         self.per_fluid = particles.fluid_count > 1
         self.with_velocity = "flow" in self.maps
+        self.with_trail = "stain" in self.maps or "wetness" in self.maps
+        fluid_color = particles.fluid_color_linear.astype(np.float32)
+        self.fluid_color = wp.array(fluid_color, dtype=wp.vec3, device=device)
+        self.srgb8_of_linear12 = wp.array(SRGB8_OF_LINEAR12, dtype=wp.uint8, device=device)
         self.fluid_volume = wp.array(particles.host_fluid["mass"] / particles.host_fluid["rest_density"],
                                      dtype=wp.float32, device=device)
-        self.texel_fraction = wp.zeros(self.texel_count, dtype=wp.float32, device=device)
-        self.texel_fluid_fraction = wp.zeros((self.texel_count, particles.fluid_count) if self.per_fluid else (1, 1),
-                                             dtype=wp.float32, device=device)
-        self.texel_velocity = wp.zeros(self.texel_count if self.with_velocity else 1, dtype=wp.vec3, device=device)
-        self.with_trail = "stain" in self.maps or "wetness" in self.maps
-        self.texel_trail = wp.zeros(self.texel_count if self.with_trail else 1, dtype=wp.float32, device=device)
-        self.texel_trail_fluid = wp.zeros((self.texel_count, particles.fluid_count) if self.with_trail and self.per_fluid
-                                          else (1, 1), dtype=wp.float32, device=device)
+
+        def per_texel(wanted: bool, dtype, columns: int = 0) -> wp.array:
+            # a one-element stand-in where the map that needs the buffer was not asked for
+            shape = (self.texel_count, columns) if columns else self.texel_count
+            return wp.zeros(shape if wanted else ((1, 1) if columns else 1), dtype=dtype, device=device)
+
+        fluids = particles.fluid_count
+        self.texel_fraction = per_texel(True, wp.float32)
+        self.texel_fluid_fraction = per_texel(self.per_fluid, wp.float32, fluids)
+        self.texel_velocity = per_texel(self.with_velocity, wp.vec3)
+        self.texel_trail = per_texel(self.with_trail, wp.float32)
+        self.texel_trail_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)
         # where each particle was at the last bake; the first bake sees no motion
         self.previous_x = wp.zeros(particles.particle_count if self.with_trail else 1, dtype=wp.vec3, device=device)
         self._first_bake = True
-        self.flow_uv_of_velocity = self._flow_frames(texel_map) if self.with_velocity else None
-        self.base_color = _base_colors(mesh, texel_map, self.covered) if "composite" in self.maps else None
 
-        self.base_color8 = linear_to_srgb8(self.base_color) if self.base_color is not None else None
-        self._buffers: dict[str, np.ndarray] = {}
-        # the first fluid's colour with zero alpha: what uncovered colour texels hold
-        self._clear_dye = np.append(linear_to_srgb8(self.fluid_colors[0]), np.uint8(0))
-        self._last_active = np.zeros(0, dtype=np.int64)
-        self.stain = np.zeros((self.texel_count, 4), dtype=np.float32) if "stain" in self.maps else None
-        self.wetness = np.zeros(self.texel_count, dtype=np.float32) if "wetness" in self.maps else None
+        # what the maps carry from frame to frame, on the device; None where not asked for
+        self.texel_dye = None
+        if "color" in self.maps and self.per_fluid:
+            # texels never covered show the first fluid's colour under zero alpha
+            self.texel_dye = wp.array(np.broadcast_to(fluid_color[0], (self.texel_count, 3)), dtype=wp.vec3,
+                                      device=device)
+        self.stain = per_texel(True, wp.vec4) if "stain" in self.maps else None
+        self.wetness = per_texel(True, wp.float32) if "wetness" in self.maps else None
+
+        # static inputs of single maps
+        self.texel_face = self.face_uv_of_velocity = None
+        if self.with_velocity:
+            self.texel_face = wp.array(texel_map.texel_face.numpy()[covered], dtype=wp.int32, device=device)
+            self.face_uv_of_velocity = wp.array(self._flow_frames(), dtype=mat23, device=device)
+        self.base_color = None
+        if "composite" in self.maps:
+            self.base_color = wp.array(_base_colors(mesh, texel_map, covered), dtype=wp.vec3, device=device)
         self.speed_reference = particles.terminal_speed
+
+        self.image_slots = image_slots(self.maps, texel_map.width, texel_map.height, fluids)
+        last = self.image_slots[self.maps[-1]]
+        self.image_bytes = last.offset + last.size
         self.passes = ["gather"] + [m for m in self.maps if m != "color"]
 
     def checkpoint(self) -> dict[str, np.ndarray]:
-        """What the next frames' maps depend on (stain, wetness, the 8-bit buffers, the
-        particles' last positions), as host arrays."""
-        arrays = {f"buffer.{name}": buffer for name, buffer in self._buffers.items()}
-        arrays.update(last_active=self._last_active, previous_x=self.previous_x.numpy(),
-                      first_bake=np.array(self._first_bake))
-        if self.stain is not None:
-            arrays["stain"] = self.stain
-        if self.wetness is not None:
-            arrays["wetness"] = self.wetness
+        """What the next frames' maps depend on (stain, wetness, the dye under the colour map,
+        the particles' last positions), as host arrays."""
+        arrays = {"previous_x": self.previous_x.numpy(), "first_bake": np.array(self._first_bake)}
+        for name in ("texel_dye", "stain", "wetness"):
+            if getattr(self, name) is not None:
+                arrays[name] = getattr(self, name).numpy()
         return arrays
 
     def restore(self, arrays: dict[str, np.ndarray]) -> None:
-        self._buffers = {name[len("buffer."):]: value.copy() for name, value in arrays.items()
-                         if name.startswith("buffer.")}
-        self._last_active = arrays["last_active"]
         self.previous_x.assign(arrays["previous_x"])
         self._first_bake = bool(arrays["first_bake"])
-        if self.stain is not None:
-            self.stain = arrays["stain"].copy()
-        if self.wetness is not None:
-            self.wetness = arrays["wetness"].copy()
+        for name in ("texel_dye", "stain", "wetness"):
+            if getattr(self, name) is not None:
+                getattr(self, name).assign(arrays[name])
 
     def gather(self, state: State) -> None:
         """Sums the particles of ``state`` at every covered texel (on the device)."""
-        device = self.surface.device
+        device = self.device
         for accumulator in (self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity, self.texel_trail,
                             self.texel_trail_fluid):
             accumulator.zero_()
@@ -315,115 +588,89 @@ class Baker:
             self.previous_x.assign(state.particle_x)
 
     def bake(self, state: State) -> dict[str, np.ndarray]:
-        """The maps of one frame, as 8-bit images keyed by file stem ("color", "mask_paint", ...).
+        """The maps of one frame, as 8-bit host images keyed by file stem ("color", "mask_paint", ...).
 
-        Stain and wetness accumulate: call once per frame, in order. Colour work is done only
-        on the texels the fluid reaches this frame; the rest keep their 8-bit values.
+        Stain and wetness accumulate: call once per frame, in order. Every image is a view of one
+        host buffer of its own, so it stays valid while the next frames bake.
         """
         self.gather(state)
-        fraction = self.texel_fraction.numpy()
-        active = np.flatnonzero(fraction > COVERAGE_EDGE[0])
-        alpha = smoothstep(*COVERAGE_EDGE, fraction[active]).astype(np.float32)
-        shares = self.texel_fluid_fraction.numpy()[active] if self.per_fluid else None
-        dye = self._dye(shares, len(active))
-        maps: dict[str, np.ndarray] = {}
-        if "color" in self.maps:
-            color = self._frame_buffer("color", 4)
-            # where the fluid has gone only alpha drops: its colour stays under it, so filtering
-            # and mip-maps blend towards the dye rather than towards black
-            color[self._last_active, 3] = 0
-            color[active, :3] = linear_to_srgb8(dye)
-            color[active, 3] = to_8bit(alpha)
-            maps["color"] = self._image(color, self._clear_dye)
-        if self.with_trail:
-            # stain and wetness follow each particle's whole path since the last frame
-            trail_fraction = self.texel_trail.numpy()
-            trail = np.flatnonzero(trail_fraction > COVERAGE_EDGE[0])
-            trail_alpha = smoothstep(*COVERAGE_EDGE, trail_fraction[trail]).astype(np.float32)
+        return self.unpack(self.compose().numpy())
+
+    def compose(self) -> wp.array:
+        """Advances stain, wetness and the remembered dye by the last :meth:`gather`, and composes
+        every map asked for into a new device buffer of ``image_bytes`` bytes (``image_slots``)."""
+        if self.texel_dye is not None:
+            wp.launch(remember_dye, dim=self.texel_count,
+                      inputs=[self.texel_fraction, self.texel_fluid_fraction, self.fluid_color],
+                      outputs=[self.texel_dye], device=self.device)
         if self.stain is not None:
-            # the stain takes the colour of the fluid passing over it, and keeps its strongest mark
-            trail_dye = self._dye(self.texel_trail_fluid.numpy()[trail] if self.per_fluid else None, len(trail))
-            blend = trail_alpha[:, None]
-            self.stain[trail, :3] = self.stain[trail, :3] * (1.0 - blend) + trail_dye * blend
-            self.stain[trail, 3] = np.maximum(self.stain[trail, 3], trail_alpha)
-            stain = self._frame_buffer("stain", 4)
-            stain[trail, :3] = linear_to_srgb8(self.stain[trail, :3])
-            stain[trail, 3] = to_8bit(self.stain[trail, 3])
-            maps["stain"] = self._image(stain, self._clear_dye)
+            wp.launch(accumulate_stain, dim=self.texel_count,
+                      inputs=[self.texel_trail, self.texel_trail_fluid, self.fluid_color, int(self.per_fluid)],
+                      outputs=[self.stain], device=self.device)
         if self.wetness is not None:
-            self.wetness *= math.exp(-self.frame_dt / self.dry_time)
-            self.wetness[trail] = np.maximum(self.wetness[trail], trail_alpha)
-            maps["wetness"] = self._image(to_8bit(self.wetness))
-        if "mask" in self.maps:
-            for f, name in enumerate(self.fluid_names):
-                mask = np.zeros(self.texel_count, dtype=np.uint8)
-                mask[active] = to_8bit(smoothstep(*COVERAGE_EDGE, shares[:, f]) if self.per_fluid else alpha)
-                maps[f"mask_{name}"] = self._image(mask)
-        if self.with_velocity:
-            flow = np.empty((self.texel_count, 3), dtype=np.uint8)
-            flow[:] = STILL_FLOW
-            flow[active] = to_8bit(self._flow_colors(active, fraction[active]))
-            maps["flow"] = self._image(flow, np.array(STILL_FLOW, dtype=np.uint8))
-        if self.base_color is not None:
-            composite = self._frame_buffer("composite", 3)
-            composite[self._last_active] = self.base_color8[self._last_active]
-            mixed = dye * alpha[:, None] + self.base_color[active] * (1.0 - alpha[:, None])
-            composite[active] = linear_to_srgb8(mixed)
-            maps["composite"] = self._image(composite)
-        self._last_active = active
-        return maps
+            wp.launch(dry_wetness, dim=self.texel_count,
+                      inputs=[self.texel_trail, math.exp(-self.frame_dt / self.dry_time)],
+                      outputs=[self.wetness], device=self.device)
+        buffer = wp.empty(self.image_bytes, dtype=wp.uint8, device=self.device)
+        for name, slot in self.image_slots.items():
+            self._compose_map(name, self._device_view(buffer, slot, name))
+        return buffer
 
-    def _dye(self, shares: np.ndarray | None, count: int) -> np.ndarray:
-        """Linear RGB mixed by each fluid's share (rows of ``shares``), or the one fluid's colour."""
-        if shares is None:
-            return np.broadcast_to(self.fluid_colors[0], (count, 3))
-        return (shares / shares.sum(axis=1, keepdims=True)) @ self.fluid_colors
+    def unpack(self, buffer: np.ndarray) -> dict[str, np.ndarray]:
+        """The images in a host copy of a :meth:`compose` buffer, as views keyed by file stem."""
+        images = {}
+        for name, slot in self.image_slots.items():
+            view = buffer[slot.offset:slot.offset + slot.size].reshape(slot.shape)
+            if name == "mask":
+                images.update((f"mask_{fluid}", view[f]) for f, fluid in enumerate(self.fluid_names))
+            else:
+                images[name] = view
+        return images
 
-    def _frame_buffer(self, name: str, channels: int) -> np.ndarray:
-        """The 8-bit per-texel buffer of a map, kept between frames so unchanged texels cost nothing."""
-        if name not in self._buffers:
-            buffer = np.zeros((self.texel_count, channels), dtype=np.uint8)
-            if name == "composite":
-                buffer[:] = self.base_color8
-            elif channels == 4:
-                buffer[:] = self._clear_dye
-            self._buffers[name] = buffer
-        return self._buffers[name]
+    def _device_view(self, buffer: wp.array, slot: ImageSlot, name: str) -> wp.array:
+        """A map's slot of ``buffer`` as the array its kernel writes: one word per RGBA texel,
+        (texels, 3) bytes for RGB, (fluids, texels) for masks, one byte per texel for greyscale."""
+        texels = self.texel_map.width * self.texel_map.height
+        if len(slot.shape) == 3 and slot.shape[2] == 4:
+            dtype, shape = wp.uint32, (texels,)
+        elif len(slot.shape) == 3:
+            dtype, shape = wp.uint8, ((slot.shape[0], texels) if name == "mask" else (texels, 3))
+        else:
+            dtype, shape = wp.uint8, (texels,)
+        return wp.array(ptr=buffer.ptr + slot.offset, dtype=dtype, shape=shape, device=self.device)
 
-    def _image(self, texel_values: np.ndarray, background: np.ndarray | None = None) -> np.ndarray:
-        """Lays 8-bit per-texel values (K,) or (K, C) out as a padded image (H, W) or (H, W, C);
-        texels beyond the padding take ``background`` (zero by default)."""
-        tm = self.texel_map
-        channels = texel_values.shape[1:]
-        beyond = np.zeros((1, *channels), dtype=np.uint8) if background is None else background.reshape(1, *channels)
-        padded = np.concatenate([texel_values, beyond])
-        if channels == (4,):
-            # one 32-bit gather per texel instead of four byte gathers
-            packed = padded.view(np.uint32)[:, 0]
-            return packed[self._image_source].view(np.uint8).reshape(tm.height, tm.width, 4)
-        return padded[self._image_source].reshape(tm.height, tm.width, *channels)
+    def _compose_map(self, name: str, image: wp.array) -> None:
+        texels = self.texel_map.width * self.texel_map.height
+        source, fraction, per_fluid = self.image_source, self.texel_fraction, int(self.per_fluid)
+        if name == "color":
+            dye = self.texel_dye if self.texel_dye is not None else self.fluid_color
+            launch = (compose_color_image, texels,
+                      [source, fraction, dye, self.fluid_color, per_fluid, self.srgb8_of_linear12])
+        elif name == "stain":
+            launch = (compose_stain_image, texels, [source, self.stain, self.fluid_color, self.srgb8_of_linear12])
+        elif name == "wetness":
+            launch = (compose_wetness_image, texels, [source, self.wetness])
+        elif name == "mask":
+            launch = (compose_mask_images, (len(self.fluid_names), texels),
+                      [source, fraction, self.texel_fluid_fraction, per_fluid])
+        elif name == "flow":
+            launch = (compose_flow_image, texels, [source, fraction, self.texel_velocity, self.texel_face,
+                                                   self.face_uv_of_velocity, self.speed_reference])
+        else:
+            launch = (compose_composite_image, texels, [source, fraction, self.texel_fluid_fraction, self.fluid_color,
+                                                        per_fluid, self.base_color, self.srgb8_of_linear12])
+        kernel, dim, inputs = launch
+        wp.launch(kernel, dim=dim, inputs=inputs, outputs=[image], device=self.device)
 
-    def _flow_frames(self, texel_map: TexelMap) -> np.ndarray:
-        """Per covered texel, the 2x3 map J^+ = G^-1 J^T from a 3D velocity to a UV velocity."""
-        face = texel_map.texel_face.numpy()[self.covered]
-        jacobian = self.surface.face_jacobian.numpy()[face].astype(np.float64)
+    def _flow_frames(self) -> np.ndarray:
+        """Per face, the 2x3 map J^+ = G^-1 J^T from a 3D velocity to a UV velocity."""
+        jacobian = self.surface.face_jacobian.numpy().astype(np.float64)
         metric = np.einsum("nki,nkj->nij", jacobian, jacobian)
         det = np.linalg.det(metric)
         ok = np.abs(det) > 1e-20
         inverse = np.zeros_like(metric)
         inverse[ok] = np.linalg.inv(metric[ok])
         return np.einsum("nij,nkj->nik", inverse, jacobian).astype(np.float32)
-
-    def _flow_colors(self, active: np.ndarray, fraction: np.ndarray) -> np.ndarray:
-        """Flow-map colours (RG direction and speed, B zero) of the ``active`` texels, in [0, 1]."""
-        velocity = self.texel_velocity.numpy()[active] / fraction[:, None]
-        uv_velocity = np.einsum("nik,nk->ni", self.flow_uv_of_velocity[active], velocity)
-        uv_speed = np.linalg.norm(uv_velocity, axis=1, keepdims=True)
-        speed = np.linalg.norm(velocity, axis=1, keepdims=True)
-        strength = np.clip(speed / self.speed_reference, 0.0, 1.0)
-        direction = uv_velocity / np.maximum(uv_speed, 1e-20)
-        rg = 0.5 + 0.5 * direction * strength
-        return np.concatenate([rg, np.zeros((len(rg), 1), dtype=np.float32)], axis=1)
 
 
 def _base_colors(mesh: MeshData, texel_map: TexelMap, covered: np.ndarray) -> np.ndarray:

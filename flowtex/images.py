@@ -34,12 +34,12 @@ def to_8bit(values: np.ndarray) -> np.ndarray:
 
 # Linear light quantised to 12 bits keeps every 8-bit sRGB level distinct, and a table lookup
 # is far cheaper per texel than the power law.
-_SRGB8_OF_LINEAR12 = to_8bit(linear_to_srgb(np.linspace(0.0, 1.0, 4096)))
+SRGB8_OF_LINEAR12 = to_8bit(linear_to_srgb(np.linspace(0.0, 1.0, 4096)))
 
 
 def linear_to_srgb8(c: np.ndarray) -> np.ndarray:
     """8-bit sRGB of linear values in [0, 1] (clipped), through a 4096-entry table."""
-    return _SRGB8_OF_LINEAR12[(np.clip(c, 0.0, 1.0) * 4095.0 + 0.5).astype(np.int32)]
+    return SRGB8_OF_LINEAR12[(np.clip(c, 0.0, 1.0) * 4095.0 + 0.5).astype(np.int32)]
 
 
 def write_atomically(path: Path, write) -> None:
