@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from flowtex.images import SRGB8_OF_LINEAR12, srgb_to_linear
+from flowtex.images import SRGB8_OF_LINEAR12, linear_to_srgb8, srgb_to_linear
 from flowtex.mesh_io import MeshData
 from flowtex.particles import ParticleModel
 from flowtex.scene import Scene
@@ -259,13 +259,15 @@ def remember_dye(
     texel_fraction: wp.array(dtype=float),
     texel_fluid_fraction: wp.array2d(dtype=float),
     fluid_color: wp.array(dtype=wp.vec3),
-    texel_dye: wp.array(dtype=wp.vec3),
+    srgb8_of_linear12: wp.array(dtype=wp.uint8),
+    texel_dye8: wp.array(dtype=wp.uint32),
 ):
-    """The dye of the last frame that covered each texel: the colour map keeps it under zero
-    alpha once the fluid has gone, so filtering blends towards the dye rather than black."""
+    """The dye of the last frame that covered each texel, as sRGB bytes with alpha 0: the colour
+    map keeps it under zero alpha once the fluid has gone, so filtering blends towards the dye
+    rather than black."""
     t = wp.tid()
     if texel_fraction[t] > COVERAGE_START:
-        texel_dye[t] = mixed_dye(texel_fluid_fraction, t, fluid_color, 1)
+        texel_dye8[t] = srgba8(srgb8_of_linear12, mixed_dye(texel_fluid_fraction, t, fluid_color, 1), wp.uint32(0))
 
 
 @wp.kernel(module=COMPOSE_MODULE)
@@ -307,40 +309,38 @@ def dry_wetness(texel_trail: wp.array(dtype=float), decay: float, wetness: wp.ar
 def compose_color_image(
     image_source: wp.array(dtype=wp.int32),
     texel_fraction: wp.array(dtype=float),
-    texel_dye: wp.array(dtype=wp.vec3),
-    fluid_color: wp.array(dtype=wp.vec3),
+    texel_dye8: wp.array(dtype=wp.uint32),
     per_fluid: int,
-    srgb8_of_linear12: wp.array(dtype=wp.uint8),
+    clear: wp.uint32,
     image: wp.array(dtype=wp.uint32),
 ):
-    """Colour map, RGBA: the dye in sRGB, alpha = coverage; beyond the padding the first fluid's
-    colour with zero alpha."""
+    """Colour map, RGBA: the dye in sRGB, alpha = coverage; one fluid's dye, and the background
+    beyond the padding, are ``clear``: the first fluid's colour with zero alpha."""
     i = wp.tid()
     s = image_source[i]
-    dye = fluid_color[0]
-    alpha8 = wp.uint32(0)
+    value = clear
     if s >= 0:
         if per_fluid:
-            dye = texel_dye[s]
+            value = texel_dye8[s]
         fraction = texel_fraction[s]
         if fraction > COVERAGE_START:
-            alpha8 = unit_to_8bit(coverage(fraction))
-    image[i] = srgba8(srgb8_of_linear12, dye, alpha8)
+            value = value | (unit_to_8bit(coverage(fraction)) << wp.uint32(24))
+    image[i] = value
 
 
 @wp.kernel(module=COMPOSE_MODULE)
 def compose_stain_image(
     image_source: wp.array(dtype=wp.int32),
     stain: wp.array(dtype=wp.vec4),
-    fluid_color: wp.array(dtype=wp.vec3),
+    clear: wp.uint32,
     srgb8_of_linear12: wp.array(dtype=wp.uint8),
     image: wp.array(dtype=wp.uint32),
 ):
-    """Stain map, RGBA in sRGB; texels no fluid has reached (alpha 0) show the first fluid's
-    colour with zero alpha, as the colour map does."""
+    """Stain map, RGBA in sRGB; texels no fluid has reached (alpha 0) show ``clear``, as the
+    colour map does."""
     i = wp.tid()
     s = image_source[i]
-    value = srgba8(srgb8_of_linear12, fluid_color[0], wp.uint32(0))
+    value = clear
     if s >= 0:
         texel = stain[s]
         if texel[3] > 0.0:
@@ -419,21 +419,24 @@ def compose_composite_image(
     fluid_color: wp.array(dtype=wp.vec3),
     per_fluid: int,
     base_color: wp.array(dtype=wp.vec3),
+    base_color8: wp.array(dtype=wp.uint32),
     srgb8_of_linear12: wp.array(dtype=wp.uint8),
     image: wp.array2d(dtype=wp.uint8),
 ):
-    """Composite map, RGB in sRGB: dye over the asset's base colour, mixed in linear light by the
-    coverage a, dye a + base (1 - a); black beyond the padding."""
+    """Composite map, RGB in sRGB: dye over the asset's base colour (linear, and as sRGB bytes
+    where no fluid is), mixed in linear light by the coverage a, dye a + base (1 - a); black
+    beyond the padding."""
     i = wp.tid()
     s = image_source[i]
     rgb = wp.uint32(0)
     if s >= 0:
-        mixed = base_color[s]
         fraction = texel_fraction[s]
         if fraction > COVERAGE_START:
             alpha = coverage(fraction)
-            mixed = mixed_dye(texel_fluid_fraction, s, fluid_color, per_fluid) * alpha + mixed * (1.0 - alpha)
-        rgb = srgba8(srgb8_of_linear12, mixed, wp.uint32(0))
+            dye = mixed_dye(texel_fluid_fraction, s, fluid_color, per_fluid)
+            rgb = srgba8(srgb8_of_linear12, dye * alpha + base_color[s] * (1.0 - alpha), wp.uint32(0))
+        else:
+            rgb = base_color8[s]
     image[i, 0] = wp.uint8(rgb & wp.uint32(255))
     image[i, 1] = wp.uint8((rgb >> wp.uint32(8)) & wp.uint32(255))
     image[i, 2] = wp.uint8((rgb >> wp.uint32(16)) & wp.uint32(255))
@@ -524,11 +527,9 @@ class Baker:
         self._first_bake = True
 
         # what the maps carry from frame to frame, on the device; None where not asked for
-        self.texel_dye = None
-        if "color" in self.maps and self.per_fluid:
-            # texels never covered show the first fluid's colour under zero alpha
-            self.texel_dye = wp.array(np.broadcast_to(fluid_color[0], (self.texel_count, 3)), dtype=wp.vec3,
-                                      device=device)
+        self.clear = int(srgb_words(fluid_color[:1])[0])
+        self.texel_dye8 = wp.full(self.texel_count if "color" in self.maps and self.per_fluid else 1,
+                                  value=self.clear, dtype=wp.uint32, device=device)
         self.stain = per_texel(True, wp.vec4) if "stain" in self.maps else None
         self.wetness = per_texel(True, wp.float32) if "wetness" in self.maps else None
 
@@ -537,9 +538,11 @@ class Baker:
         if self.with_velocity:
             self.texel_face = wp.array(texel_map.texel_face.numpy()[covered], dtype=wp.int32, device=device)
             self.face_uv_of_velocity = wp.array(self._flow_frames(), dtype=mat23, device=device)
-        self.base_color = None
+        self.base_color = self.base_color8 = None
         if "composite" in self.maps:
-            self.base_color = wp.array(_base_colors(mesh, texel_map, covered), dtype=wp.vec3, device=device)
+            base_color = _base_colors(mesh, texel_map, covered)
+            self.base_color = wp.array(base_color, dtype=wp.vec3, device=device)
+            self.base_color8 = wp.array(srgb_words(base_color), dtype=wp.uint32, device=device)
         self.speed_reference = particles.terminal_speed
 
         self.image_slots = image_slots(self.maps, texel_map.width, texel_map.height, fluids)
@@ -551,7 +554,7 @@ class Baker:
         """What the next frames' maps depend on (stain, wetness, the dye under the colour map,
         the particles' last positions), as host arrays."""
         arrays = {"previous_x": self.previous_x.numpy(), "first_bake": np.array(self._first_bake)}
-        for name in ("texel_dye", "stain", "wetness"):
+        for name in ("texel_dye8", "stain", "wetness"):
             if getattr(self, name) is not None:
                 arrays[name] = getattr(self, name).numpy()
         return arrays
@@ -559,7 +562,7 @@ class Baker:
     def restore(self, arrays: dict[str, np.ndarray]) -> None:
         self.previous_x.assign(arrays["previous_x"])
         self._first_bake = bool(arrays["first_bake"])
-        for name in ("texel_dye", "stain", "wetness"):
+        for name in ("texel_dye8", "stain", "wetness"):
             if getattr(self, name) is not None:
                 getattr(self, name).assign(arrays[name])
 
@@ -599,10 +602,10 @@ class Baker:
     def compose(self) -> wp.array:
         """Advances stain, wetness and the remembered dye by the last :meth:`gather`, and composes
         every map asked for into a new device buffer of ``image_bytes`` bytes (``image_slots``)."""
-        if self.texel_dye is not None:
+        if "color" in self.maps and self.per_fluid:
             wp.launch(remember_dye, dim=self.texel_count,
-                      inputs=[self.texel_fraction, self.texel_fluid_fraction, self.fluid_color],
-                      outputs=[self.texel_dye], device=self.device)
+                      inputs=[self.texel_fraction, self.texel_fluid_fraction, self.fluid_color, self.srgb8_of_linear12],
+                      outputs=[self.texel_dye8], device=self.device)
         if self.stain is not None:
             wp.launch(accumulate_stain, dim=self.texel_count,
                       inputs=[self.texel_trail, self.texel_trail_fluid, self.fluid_color, int(self.per_fluid)],
@@ -643,11 +646,9 @@ class Baker:
         texels = self.texel_map.width * self.texel_map.height
         source, fraction, per_fluid = self.image_source, self.texel_fraction, int(self.per_fluid)
         if name == "color":
-            dye = self.texel_dye if self.texel_dye is not None else self.fluid_color
-            launch = (compose_color_image, texels,
-                      [source, fraction, dye, self.fluid_color, per_fluid, self.srgb8_of_linear12])
+            launch = (compose_color_image, texels, [source, fraction, self.texel_dye8, per_fluid, self.clear])
         elif name == "stain":
-            launch = (compose_stain_image, texels, [source, self.stain, self.fluid_color, self.srgb8_of_linear12])
+            launch = (compose_stain_image, texels, [source, self.stain, self.clear, self.srgb8_of_linear12])
         elif name == "wetness":
             launch = (compose_wetness_image, texels, [source, self.wetness])
         elif name == "mask":
@@ -658,7 +659,8 @@ class Baker:
                                                    self.face_uv_of_velocity, self.speed_reference])
         else:
             launch = (compose_composite_image, texels, [source, fraction, self.texel_fluid_fraction, self.fluid_color,
-                                                        per_fluid, self.base_color, self.srgb8_of_linear12])
+                                                        per_fluid, self.base_color, self.base_color8,
+                                                        self.srgb8_of_linear12])
         kernel, dim, inputs = launch
         wp.launch(kernel, dim=dim, inputs=inputs, outputs=[image], device=self.device)
 
@@ -671,6 +673,12 @@ class Baker:
         inverse = np.zeros_like(metric)
         inverse[ok] = np.linalg.inv(metric[ok])
         return np.einsum("nij,nkj->nik", inverse, jacobian).astype(np.float32)
+
+
+def srgb_words(linear_rgb: np.ndarray) -> np.ndarray:
+    """Linear RGB (N, 3) as the image kernels' words: sRGB bytes (images.linear_to_srgb8), alpha 0."""
+    rgb8 = linear_to_srgb8(linear_rgb)
+    return np.concatenate([rgb8, np.zeros((len(rgb8), 1), np.uint8)], axis=1).view(np.uint32)[:, 0]
 
 
 def _base_colors(mesh: MeshData, texel_map: TexelMap, covered: np.ndarray) -> np.ndarray:
