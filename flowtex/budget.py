@@ -74,31 +74,35 @@ face ids and the coverage mask."""
 BAKER_TEXEL_BYTES = 12 + 12 + 4 + 4
 """Per covered texel on the device: texel_x, texel_normal, texel_fraction, and the cell starts at most."""
 
-BAKER_HOST_BYTES = 8 + 8
-"""The baker's covered list per covered texel and its image source map per image texel, int64 (host)."""
+BAKER_IMAGE_SOURCE_BYTES = 4
+"""Per image texel on the device: the baker texel it shows (image_source, int32)."""
+
+BAKER_HOST_BYTES = 8
+"""The baker's covered list per covered texel, int64 (host)."""
 
 CELL_SORT_BYTES = 24 + 24 + 24 + 8 + 8 + 8
 """While the texels are sorted into cells, per covered texel: the unsorted texel_x and texel_normal,
 their float64 copy, cell indices, linear cell and order (int64)."""
 
-FRAME_SCRATCH_BYTES = 48
-"""Per covered texel while a frame is baked: the fraction copied back, the active texels and their
-colours (host), plus 8 per fluid for the dye shares when there are several fluids."""
+TRAIL_BYTES = 4
+"""The trail accumulator per covered texel on the device, which stain and wetness share."""
 
 MAP_TEXEL_BYTES = {
-    # (device bytes per covered texel, host bytes per covered texel, bytes per image texel per frame)
-    "color": (0, 4, 4),
-    "stain": (4, 16 + 4, 4),
-    "wetness": (4, 4, 1),
-    "mask": (0, 0, 1),
-    "flow": (12, 24 + 12, 3),
-    "composite": (0, 12 + 3 + 3, 3),
+    # (device bytes per covered texel, bytes per image texel per frame)
+    "color": (4, 4),
+    "stain": (TRAIL_BYTES + 16, 4),
+    "wetness": (TRAIL_BYTES + 4, 1),
+    "mask": (0, 1),
+    "flow": (12 + 4, 3),
+    "composite": (12 + 4, 3),
 }
-"""What each map adds: its per-texel accumulators and 8-bit buffers, and its image. stain and
-wetness share one trail accumulator (4 device bytes, counted once)."""
+"""What each map adds: its accumulators, state and static inputs on the device (the dye under the
+colour map; stain; wetness; velocity and face id; base colour, linear and as sRGB bytes), and its
+image."""
 
 FRAMES_IN_FLIGHT = 2
-"""Frames whose images may wait for the PNG writers at once."""
+"""Frames whose images may wait for the PNG writers at once, on the host; the frame being composed
+is on the device (on the CPU, the same memory)."""
 
 # Per face and per field texel.
 
@@ -111,13 +115,13 @@ FIELD_CHANNELS = 12
 viscosity fields with their vector components, and the map from field texels to faces."""
 
 DEVICE_BUFFERS = ("particle_state", "solver_scratch", "texel_map", "texel_map_build", "baker_texels",
-                  "cell_sort", "field_maps", "surface")
+                  "cell_sort", "frame_images", "field_maps", "surface")
 """The buffers on the compute device; the rest are on the host (the same memory on the CPU)."""
 
 CAUSES = {
     "particle_state": "particles", "solver_scratch": "particles", "particle_host": "particles",
     "seeding": "particles", "texel_map": "texels", "texel_map_build": "texels", "baker_texels": "texels",
-    "baker_host": "texels", "cell_sort": "texels", "frame_scratch": "texels", "images": "texels",
+    "baker_host": "texels", "cell_sort": "texels", "frame_images": "texels", "images": "texels",
     "field_maps": "field", "surface": "mesh",
 }
 """Which input sets each buffer's size."""
@@ -129,9 +133,9 @@ REMEDY = {
     "mesh": ("the mesh", "simplify the mesh"),
 }
 
-TRANSIENT = ("seeding", "texel_map_build", "cell_sort", "frame_scratch")
-"""Scratch of one phase each (seeding, texel map, sorting texels into cells, baking a frame), freed
-before the next: only the largest of them adds to the peak."""
+TRANSIENT = ("seeding", "texel_map_build", "cell_sort")
+"""Scratch of one phase each (seeding, texel map, sorting texels into cells), freed before the next:
+only the largest of them adds to the peak."""
 
 
 def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: float = 1.0) -> dict[str, int]:
@@ -148,8 +152,8 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
 
     Returns:
         Bytes per buffer group: ``particle_state``, ``solver_scratch``, ``particle_host``,
-        ``texel_map``, ``baker_texels``, ``baker_host``, ``images``, ``field_maps``, ``surface``,
-        and one of ``seeding``, ``texel_map_build``, ``cell_sort``, ``frame_scratch``.
+        ``texel_map``, ``baker_texels``, ``baker_host``, ``frame_images``, ``images``, ``field_maps``,
+        ``surface``, and one of ``seeding``, ``texel_map_build``, ``cell_sort``.
         ``DEVICE_BUFFERS`` names those on the compute device; the rest are on the host.
     """
     particles = int(scene.particle_count)
@@ -161,14 +165,12 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
     shares = fluids if fluids > 1 else 0
     trail = "stain" in maps or "wetness" in maps
     device_per_covered = BAKER_TEXEL_BYTES + 4 * shares * (1 + trail)
-    host_per_covered = BAKER_HOST_BYTES
     image_bytes = 0
     for name in maps:
-        device_bytes, host_bytes, image = MAP_TEXEL_BYTES[name]
+        device_bytes, image = MAP_TEXEL_BYTES[name]
         if name == "wetness" and "stain" in maps:
-            device_bytes = 0
+            device_bytes -= TRAIL_BYTES
         device_per_covered += device_bytes
-        host_per_covered += host_bytes
         image_bytes += image * (fluids if name == "mask" else 1)
     if scene.solver == "neighbor":
         solver_scratch = particles * NEIGHBOR_SOLVER_BYTES + HASH_GRID_BYTES
@@ -179,8 +181,9 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
         "solver_scratch": solver_scratch,
         "particle_host": particles * HOST_PARTICLE_BYTES,
         "texel_map": texels * TEXEL_MAP_BYTES + 4 * covered,
-        "baker_texels": covered * device_per_covered,
-        "baker_host": covered * host_per_covered + 8 * texels,
+        "baker_texels": covered * device_per_covered + texels * BAKER_IMAGE_SOURCE_BYTES,
+        "baker_host": covered * BAKER_HOST_BYTES,
+        "frame_images": texels * image_bytes,
         "images": texels * image_bytes * FRAMES_IN_FLIGHT,
         "field_maps": int(scene.field_resolution) ** 2 * FIELD_CHANNELS * 4 if scene.solver == "field" else 0,
         "surface": int(face_count) * FACE_BYTES,
@@ -189,7 +192,6 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
         "seeding": min(SEED_CANDIDATES_PER_PARTICLE * particles, SEED_CANDIDATE_LIMIT) * SEED_CANDIDATE_BYTES,
         "texel_map_build": texels * TEXEL_MAP_BUILD_BYTES,
         "cell_sort": covered * CELL_SORT_BYTES,
-        "frame_scratch": covered * (FRAME_SCRATCH_BYTES + 8 * shares),
     }
     largest = max(scratch, key=scratch.get)
     return {**lasting, largest: scratch[largest]}
