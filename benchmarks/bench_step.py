@@ -7,7 +7,7 @@ For each mesh (a UV sphere, and the Stanford bunny when the shared meshes are th
 particle count: the full surface step (neighbour lists, density, pressure, integration with
 surface walking), median of many repetitions after warm-up, device synchronised; uncaptured,
 and replayed as a CUDA graph where the step can be captured. Then the bake of one frame (the
-gather kernel alone, and with the host's map composition) at 1024^2, 2048^2 and 4096^2. The
+gather kernel alone, and Baker.bake: maps composed and copied to the host) at 1024^2, 2048^2 and 4096^2. The
 flat-SPH probe of ../shared/gpu runs first in the same process's device, as the baseline.
 Up to 300k particles are placed as in a bake (Poisson disk); beyond, uniformly at random
 (Poisson-disk placement of millions takes minutes), which clumps them a little and makes a step
@@ -145,7 +145,7 @@ def main() -> None:
     for r in results["steps"]:
         graph = f"{r['graph_step_ms']:.3f}" if "graph_step_ms" in r else r.get("graph_error", "-")[:40]
         print(f"| {r['mesh']} | {r['solver']} | {r['particles']} | {r['step_ms']:.3f} | {graph} | {r['particle_steps_per_s']:.3g} |")
-    print("\n| bake of one frame | particles | texels covered | gather kernel [ms] | whole frame, host maps included [ms] |")
+    print("\n| bake of one frame | particles | texels covered | gather kernel [ms] | whole frame, images on the host [ms] |")
     print("|---|---|---|---|---|")
     for r in results["bakes"]:
         print(f"| {r['resolution']}^2 | {r['particles']} | {r['texels']} | {r['gather_ms']:.2f} | {r['bake_ms']:.1f} |")

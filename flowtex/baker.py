@@ -11,6 +11,9 @@ Maps, per frame (the ``maps`` option picks which are written):
 - mask: one greyscale image per fluid, that fluid's coverage.
 - flow: RGB; the flow direction in UV space in RG (0.5 is still, V up), speed as length.
 - composite: RGB; colour laid over the asset's own base texture.
+
+The maps are composed on the same device as the sums (:meth:`Baker.compose`), each straight
+into its 8-bit image, and a frame's images come to the host in one copy.
 """
 
 from __future__ import annotations
@@ -632,14 +635,11 @@ class Baker:
 
     def _device_view(self, buffer: wp.array, slot: ImageSlot, name: str) -> wp.array:
         """A map's slot of ``buffer`` as the array its kernel writes: one word per RGBA texel,
-        (texels, 3) bytes for RGB, (fluids, texels) for masks, one byte per texel for greyscale."""
+        one byte per greyscale texel, (texels, 3) bytes for RGB, (fluids, texels) for masks."""
         texels = self.texel_map.width * self.texel_map.height
-        if len(slot.shape) == 3 and slot.shape[2] == 4:
-            dtype, shape = wp.uint32, (texels,)
-        elif len(slot.shape) == 3:
-            dtype, shape = wp.uint8, ((slot.shape[0], texels) if name == "mask" else (texels, 3))
-        else:
-            dtype, shape = wp.uint8, (texels,)
+        dtype, shape = {"color": (wp.uint32, texels), "stain": (wp.uint32, texels), "wetness": (wp.uint8, texels),
+                        "mask": (wp.uint8, (len(self.fluid_names), texels)), "flow": (wp.uint8, (texels, 3)),
+                        "composite": (wp.uint8, (texels, 3))}[name]
         return wp.array(ptr=buffer.ptr + slot.offset, dtype=dtype, shape=shape, device=self.device)
 
     def _compose_map(self, name: str, image: wp.array) -> None:
