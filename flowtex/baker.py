@@ -203,8 +203,9 @@ class TexelCells:
 # The maps are composed in their own Warp module, compiled without fused multiply-adds: its
 # kernels then round as numpy's element-wise maths does (flowtex/images.py), so an image is the
 # same on every device. The splat keeps the default, as it has no host counterpart to match.
+# Nothing differentiates the maps, so no backward pass is compiled (2.75 to 2.2 s cold on the CPU).
 COMPOSE_MODULE = wp.get_module(f"{__name__}.compose")
-wp.set_module_options({"fuse_fp": False}, module=COMPOSE_MODULE)
+wp.set_module_options({"fuse_fp": False, "enable_backward": False}, module=COMPOSE_MODULE)
 
 # J^+ of a face, a 3D tangent velocity to a UV velocity
 mat23 = wp.types.matrix(shape=(2, 3), dtype=wp.float32)
