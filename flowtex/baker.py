@@ -480,6 +480,14 @@ class Baker:
         texel_map: Which face and point each texel shows.
         scene: Which maps to make, the fluids' colours and the frame rate.
         mesh: The mesh, for its base textures (map "composite").
+
+    Attributes (device arrays over the K covered texels, in the baker's cell order, unless said):
+        image_source: Baker texel each image texel shows, -1 beyond the padding, shape (H * W,), int32.
+        stain: Linear RGB and alpha left by the fluid so far, shape (K,), wp.vec4; None without "stain".
+        wetness: Shape (K,), float32; None without "wetness".
+        texel_dye8: The dye the colour map shows under zero alpha, sRGB bytes in a word, shape (K,),
+            uint32, with several fluids and "color"; a one-element stand-in otherwise.
+        image_slots, image_bytes: Where each map lies in a frame's image buffer, and its size [bytes].
     """
 
     def __init__(self, surface: Surface, particles: ParticleModel, texel_map: TexelMap, scene: Scene,
