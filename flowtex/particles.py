@@ -172,7 +172,7 @@ def particles_at(surface: Surface, scene: Scene, face: np.ndarray, bary: np.ndar
         face: Face per particle, shape (N,), int.
         bary: Barycentrics per particle, shape (N, 3), float.
         fluid: Fluid index per particle, shape (N,), int; every fluid of the scene has some.
-        spacing: Particle spacing [mesh units].
+        spacing: Particle spacing [simulation units].
     """
     mpu = meters_per_unit(surface, scene)
     gravity = np.asarray(scene.gravity, dtype=np.float64) / mpu

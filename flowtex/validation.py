@@ -4,6 +4,11 @@ simulation, and measures it against an analytic solution or an exact invariant.
 Every case is ``run(settings, device) -> CaseResult`` in :data:`CASES`; its size follows
 ``settings.particle_count``, so a study sweeps it, and the tests run each at a small size. What
 each case is, its answer and the numbers measured are in ``docs/ACCURACY.md``.
+
+The cases work in mesh units, which are metres (their constants are written so); the simulation
+runs in its own units, ``surface.stats.length_unit`` mesh units each (see flowtex/surface.py).
+What a case reads from State or Surface goes through :func:`_mesh_units`, and what it writes
+(velocities, spacings, sound speeds) through ``surface.simulation_lengths`` and :func:`_particles`.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from flowtex.particles import ParticleModel, SurfaceSampler, particles_at
 from flowtex.primitives import rectangle, torus, uv_sphere
 from flowtex.scene import Fluid, Scene
 from flowtex.simulation import Simulation
+from flowtex.state import State
 from flowtex.surface import Surface
 
 
@@ -73,11 +79,25 @@ def _scene(settings: Settings, fluids: list[Fluid], **values) -> Scene:
     return scene
 
 
+def _mesh_units(surface: Surface, values, power: int = 1) -> np.ndarray:
+    """Simulation-unit ``values`` read from State or Surface in mesh units [m], as float64:
+    positions, lengths and velocities (``power`` 1), areas (2)."""
+    return np.asarray(values, dtype=np.float64) * surface.stats.length_unit**power
+
+
+def _particles(surface: Surface, scene: Scene, face: np.ndarray, bary: np.ndarray, fluid: np.ndarray,
+               spacing: float, sound_speed: float) -> tuple[ParticleModel, State]:
+    """:func:`flowtex.particles.particles_at` with the ``spacing`` [m] in mesh units, every
+    fluid's stiffness set for ``sound_speed`` [m/s]: the scene's default ties the sound speed to
+    gravity's terminal speed, which a case without gravity or drag does not have."""
+    particles, state = particles_at(surface, scene, face, bary, fluid, float(surface.simulation_lengths(spacing)))
+    return _with_sound_speed(particles, sound_speed), state
+
+
 def _with_sound_speed(particles: ParticleModel, sound_speed: float) -> ParticleModel:
-    """``particles`` with every fluid's stiffness set for ``sound_speed`` [m/s]: the scene's
-    default ties the sound speed to gravity's terminal speed, which a case without gravity or
-    drag does not have."""
-    stiffness = np.full(particles.fluid_count, sound_speed**2)
+    """``particles`` with every fluid's stiffness set for ``sound_speed`` [m/s], converted to
+    simulation units."""
+    stiffness = np.full(particles.fluid_count, (sound_speed / particles.meters_per_unit)**2)
     return dataclasses.replace(
         particles, fluid_stiffness=wp.array(stiffness, dtype=wp.float32, device=particles.fluid_stiffness.device),
         host_fluid={**particles.host_fluid, "stiffness": stiffness})
@@ -211,8 +231,7 @@ def _run_poiseuille(settings: Settings, device, *, stretched: bool, name: str) -
     liquid = Fluid(name="liquid", viscosity=CHANNEL_VISCOSITY, drag=0.0)
     scene = _scene(settings, [liquid, _wall_of(liquid)], gravity=(CHANNEL_FORCE, 0.0, 0.0), fps=CHANNEL_FPS,
                    frames=CHANNEL_FRAMES)
-    particles, state = particles_at(surface, scene, face, bary, fluid, spacing)
-    particles = _with_sound_speed(particles, CHANNEL_SOUND_SPEED)
+    particles, state = _particles(surface, scene, face, bary, fluid, spacing, CHANNEL_SOUND_SPEED)
     simulation = Simulation(surface, particles, state, scene)
     parameterisation = getattr(simulation.solver, "parameterisation", "bake")
     if parameterisation != "bake":
@@ -223,8 +242,8 @@ def _run_poiseuille(settings: Settings, device, *, stretched: bool, name: str) -
     squared_errors, cross_flow, final = [], [], {}
 
     def measure(frame: int) -> None:
-        x = simulation.state.particle_x.numpy()[moving]
-        v = simulation.state.particle_v.numpy()[moving]
+        x = _mesh_units(surface, simulation.state.particle_x.numpy()[moving])
+        v = _mesh_units(surface, simulation.state.particle_v.numpy()[moving])
         middle = np.abs(x[:, 0] - x[:, 0].mean()) < MEASURED_HALF_LENGTH
         y = x[middle, 1] + half
         exact = poiseuille_velocity(y, simulation.time)
@@ -240,7 +259,8 @@ def _run_poiseuille(settings: Settings, device, *, stretched: bool, name: str) -
         "cross_flow_max": float(max(cross_flow)) / u_max,
     }
     return CaseResult(name, settings, errors["velocity_l2"], errors, wall_seconds, simulation.stats.steps, {
-        "spacing": spacing, "smoothing_length": particles.smoothing_length, "rows_across": rows,
+        "spacing": spacing, "smoothing_length": float(_mesh_units(surface, particles.smoothing_length)),
+        "rows_across": rows,
         "particles": particles.particle_count, "wall_particles": int((~moving).sum()),
         "reynolds": u_max * CHANNEL_WIDTH / CHANNEL_VISCOSITY, "mach": u_max / CHANNEL_SOUND_SPEED,
         "simulated_seconds": simulation.time, "field_parameterisation": parameterisation,
@@ -302,17 +322,19 @@ def hydrostatic(settings: Settings, device) -> CaseResult:
     water = Fluid(name="water")
     scene = _scene(settings, [water, _wall_of(water)],
                    gravity=(0.0, -BASIN_GRAVITY, 0.0), fps=BASIN_FPS, frames=BASIN_FRAMES)
-    particles, state = particles_at(surface, scene, face, bary, fluid, spacing)
-    particles = _with_sound_speed(particles, BASIN_SOUND_SPEED)
+    particles, state = _particles(surface, scene, face, bary, fluid, spacing, BASIN_SOUND_SPEED)
     simulation = Simulation(surface, particles, state, scene)
     wall_seconds = _run_frames(simulation, BASIN_FRAMES)
 
     is_water = fluid == 0
-    x_end = simulation.state.particle_x.numpy()[is_water, :2].astype(np.float64) + 0.5 * (lower + upper)
-    speed = np.linalg.norm(simulation.state.particle_v.numpy()[is_water], axis=1)
+    x_end = _mesh_units(surface, simulation.state.particle_x.numpy()[is_water, :2]) + 0.5 * (lower + upper)
+    speed = np.linalg.norm(_mesh_units(surface, simulation.state.particle_v.numpy()[is_water]), axis=1)
     rho = simulation.state.particle_rho.numpy()[is_water].astype(np.float64)
-    pressure = particles.host_fluid["stiffness"][0] * np.maximum(rho - particles.host_fluid["rest_density"][0], 0.0)
-    weight = BASIN_GRAVITY * particles.host_fluid["mass"][0] / BASIN_WIDTH
+    # densities are per unit area and masses per simulation unit^2 of it, so the pressure
+    # (stiffness in (simulation units/s)^2) and the mass are both length_unit^2 from mesh units
+    stiffness = _mesh_units(surface, particles.host_fluid["stiffness"][0], power=2)
+    pressure = stiffness * np.maximum(rho - particles.host_fluid["rest_density"][0], 0.0)
+    weight = BASIN_GRAVITY * _mesh_units(surface, particles.host_fluid["mass"][0], power=2) / BASIN_WIDTH
     exact = weight * _count_above(x_end[:, 1], spacing)
     bottom_pressure = weight * is_water.sum()
     # two spacings from the side walls, where the fluid has whole neighbourhoods beside it
@@ -327,7 +349,8 @@ def hydrostatic(settings: Settings, device) -> CaseResult:
         "velocity_max": float(speed.max() / wave_speed),
     }
     return CaseResult("hydrostatic", settings, errors["pressure_l2"], errors, wall_seconds, simulation.stats.steps, {
-        "spacing": spacing, "smoothing_length": particles.smoothing_length, "particles": particles.particle_count,
+        "spacing": spacing, "smoothing_length": float(_mesh_units(surface, particles.smoothing_length)),
+        "particles": particles.particle_count,
         "wall_particles": int(fluid.sum()), "compression": BASIN_GRAVITY * BASIN_DEPTH / BASIN_SOUND_SPEED**2,
         "pressure_over_weight": scale,
         "simulated_seconds": simulation.time,
@@ -356,9 +379,10 @@ TORUS_MINOR_RADIUS = 0.4
 
 
 def _random_points(surface: Surface, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``count`` points spread uniformly over the surface: faces, barycentrics, positions."""
+    """``count`` points spread uniformly over the surface: faces, barycentrics, positions [m]."""
     faces = surface.walkable_faces
-    return SurfaceSampler(surface, rng).sample(faces, surface.host_face_area[faces], count)
+    face, bary, x = SurfaceSampler(surface, rng).sample(faces, surface.host_face_area[faces], count)
+    return face, bary, _mesh_units(surface, x)
 
 
 def _in_face_planes(surface: Surface, face: np.ndarray, vectors: np.ndarray) -> np.ndarray:
@@ -376,25 +400,25 @@ def _tangent(surface: Surface, face: np.ndarray, direction: np.ndarray) -> np.nd
 def _free_particles(surface: Surface, settings: Settings, face: np.ndarray, bary: np.ndarray, velocity: np.ndarray,
                     fps: float) -> Simulation:
     """Particles of a fluid with no pressure, viscosity, drag or gravity, so that each moves on
-    its own as a free particle, started at ``velocity``."""
+    its own as a free particle, started at ``velocity`` [m/s]."""
     inert = Fluid(name="inert", drag=0.0)
     scene = _scene(settings, [inert], gravity=(0.0, 0.0, 0.0), fps=fps, frames=GEODESIC_FRAMES)
-    spacing = math.sqrt(surface.stats.area / len(face))
-    particles, state = particles_at(surface, scene, face, bary, np.zeros(len(face), dtype=np.int32), spacing)
-    particles = _with_sound_speed(particles, 0.0)
-    state.particle_v.assign(velocity.astype(np.float32))
+    spacing = math.sqrt(_mesh_units(surface, surface.stats.area, power=2) / len(face))
+    particles, state = _particles(surface, scene, face, bary, np.zeros(len(face), dtype=np.int32), spacing, 0.0)
+    state.particle_v.assign(surface.simulation_lengths(velocity).astype(np.float32))
     return Simulation(surface, particles, state, scene)
 
 
 def _record_paths(simulation: Simulation) -> tuple[float, np.ndarray, np.ndarray]:
-    """Runs GEODESIC_FRAMES frames; the wall time, positions (frames + 1, N, 3) and velocities
-    (frames + 1, N, 3), float64, the start first."""
-    x = [simulation.state.particle_x.numpy().astype(np.float64)]
-    v = [simulation.state.particle_v.numpy().astype(np.float64)]
+    """Runs GEODESIC_FRAMES frames; the wall time, positions (frames + 1, N, 3) [m] and
+    velocities (frames + 1, N, 3) [m/s], float64, the start first."""
+    surface = simulation.surface
+    x = [_mesh_units(surface, simulation.state.particle_x.numpy())]
+    v = [_mesh_units(surface, simulation.state.particle_v.numpy())]
 
     def record(frame: int) -> None:
-        x.append(simulation.state.particle_x.numpy().astype(np.float64))
-        v.append(simulation.state.particle_v.numpy().astype(np.float64))
+        x.append(_mesh_units(surface, simulation.state.particle_x.numpy()))
+        v.append(_mesh_units(surface, simulation.state.particle_v.numpy()))
 
     wall_seconds = _run_frames(simulation, GEODESIC_FRAMES, record)
     return wall_seconds, np.array(x), np.array(v)
@@ -563,7 +587,8 @@ def dye_rotation(settings: Settings, device) -> CaseResult:
     clear = Fluid(name="clear", drag=0.0, color=(0.9, 0.9, 0.9), source=everywhere)
     dye = dataclasses.replace(clear, name="dye", color=(0.8, 0.1, 0.1))
     placed, start = seed_particles(surface, _scene(settings, [clear], gravity=(0.0, 0.0, 0.0)))
-    face, bary, x = start.particle_face.numpy(), start.particle_bary.numpy(), start.particle_x.numpy()
+    face, bary = start.particle_face.numpy(), start.particle_bary.numpy()
+    x = _mesh_units(surface, start.particle_x.numpy())
     axis = np.asarray(ROTATION_AXIS) / np.linalg.norm(ROTATION_AXIS)
     blob_centre = np.cross(axis, [0.0, 1.0, 0.0])
     blob_centre /= np.linalg.norm(blob_centre)
@@ -575,9 +600,11 @@ def dye_rotation(settings: Settings, device) -> CaseResult:
     fps = ROTATION_FRAMES * ROTATION_RATE / (2 * math.pi)
     scene = _scene(settings, [clear, dye], gravity=(0.0, 0.0, 0.0), fps=fps, frames=ROTATION_FRAMES,
                    resolution=DYE_RESOLUTION)
-    particles, state = particles_at(surface, scene, face, bary, dyed(x), placed.spacing)
-    particles = _with_sound_speed(particles, ROTATION_SOUND_SPEED)
-    mean_unit_density = unit_mass_density(x, surface.host_face_normal[face], particles.smoothing_length).mean()
+    particles, state = _particles(surface, scene, face, bary, dyed(x), _mesh_units(surface, placed.spacing),
+                                  ROTATION_SOUND_SPEED)
+    # the mass in simulation units, as the solver sums it
+    mean_unit_density = unit_mass_density(start.particle_x.numpy(), surface.host_face_normal[face],
+                                          particles.smoothing_length).mean()
     mass = np.full(2, ROTATION_COMPRESSION * particles.host_fluid["rest_density"][0] / mean_unit_density)
     particles = dataclasses.replace(particles, fluid_mass=wp.array(mass, dtype=wp.float32, device=surface.device),
                                     host_fluid={**particles.host_fluid, "mass": mass})
@@ -586,19 +613,19 @@ def dye_rotation(settings: Settings, device) -> CaseResult:
     _run_frames(simulation, round(RELAX_SECONDS * fps))
     particles.fluid_drag.zero_()
     # the dye and the turn start from the relaxed fluid
-    x = simulation.state.particle_x.numpy().astype(np.float64)
+    x = _mesh_units(surface, simulation.state.particle_x.numpy())
     particle_fluid = dyed(x)
     particles.particle_fluid.assign(particle_fluid)
     turning = ROTATION_RATE * np.cross(axis, x)
-    simulation.state.particle_v.assign(
-        _in_face_planes(surface, simulation.state.particle_face.numpy(), turning).astype(np.float32))
+    simulation.state.particle_v.assign(surface.simulation_lengths(
+        _in_face_planes(surface, simulation.state.particle_face.numpy(), turning)).astype(np.float32))
     steps_before = simulation.stats.steps
 
     texel_map = build_texel_map(surface.host_face_uvs, DYE_RESOLUTION, device=surface.device)
     baker = Baker(surface, particles, texel_map, scene, mesh)
-    texel_face = texel_map.texel_face.numpy()[baker.covered]
-    texel_area = np.sqrt(np.linalg.det(surface.face_metric.numpy()[texel_face].astype(np.float64))) \
-        / DYE_RESOLUTION**2
+    texel_face = texel_map.texel_face.numpy()[baker.cells.covered]
+    texel_jacobian = np.sqrt(np.linalg.det(surface.face_metric.numpy()[texel_face].astype(np.float64)))
+    texel_area = _mesh_units(surface, texel_jacobian, power=2) / DYE_RESOLUTION**2
 
     def baked_dye() -> np.ndarray:
         baker.gather(simulation.state)
@@ -608,9 +635,10 @@ def dye_rotation(settings: Settings, device) -> CaseResult:
     wall_seconds = _run_frames(simulation, ROTATION_FRAMES)
     after = baked_dye()
     totals_before, totals_after = texel_area @ before, texel_area @ after
-    volume = np.bincount(particle_fluid, minlength=2) * mass / particles.host_fluid["rest_density"]
+    volume = _mesh_units(surface, np.bincount(particle_fluid, minlength=2) * mass, power=2) \
+        / particles.host_fluid["rest_density"]
     weight = np.sqrt(texel_area)
-    x_end = simulation.state.particle_x.numpy().astype(np.float64)
+    x_end = _mesh_units(surface, simulation.state.particle_x.numpy())
     errors = {
         "dye_l2": float(np.linalg.norm(weight * (after[:, 1] - before[:, 1])) / np.linalg.norm(weight * before[:, 1])),
         "dye_conservation": float(np.abs(totals_after / totals_before - 1.0).max()),
@@ -620,7 +648,8 @@ def dye_rotation(settings: Settings, device) -> CaseResult:
     }
     return CaseResult("dye_rotation", settings, errors["dye_l2"], errors, wall_seconds,
                       simulation.stats.steps - steps_before, {
-                          "spacing": particles.spacing, "smoothing_length": particles.smoothing_length,
+                          "spacing": float(_mesh_units(surface, particles.spacing)),
+                          "smoothing_length": float(_mesh_units(surface, particles.smoothing_length)),
                           "particles": particles.particle_count, "dye_particles": int(particle_fluid.sum()),
                           "segments": 2 * rings, "rings": rings, "resolution": DYE_RESOLUTION,
                           "relax_seconds": RELAX_SECONDS,
