@@ -623,9 +623,7 @@ def dye_rotation(settings: Settings, device) -> CaseResult:
 
     texel_map = build_texel_map(surface.host_face_uvs, DYE_RESOLUTION, device=surface.device)
     baker = Baker(surface, particles, texel_map, scene, mesh)
-    texel_face = texel_map.texel_face.numpy()[baker.cells.covered]
-    texel_jacobian = np.sqrt(np.linalg.det(surface.face_metric.numpy()[texel_face].astype(np.float64)))
-    texel_area = _mesh_units(surface, texel_jacobian, power=2) / DYE_RESOLUTION**2
+    texel_area = _mesh_units(surface, baker.texel_area, power=2)
 
     def baked_dye() -> np.ndarray:
         baker.gather(simulation.state)

@@ -115,11 +115,7 @@ def pairwise_reference(surface, particles, state):
 
 def field_values(surface, particles, state, resolution: int, **options):
     solver = SolverField(surface, particles, resolution=resolution, check_interval=0, **options)
-    solver.locate_particles(state)
-    if solver.seam_folds is not None:
-        solver.fold_across_seams(state)
-    solver.splat_density(state)
-    solver.gather_density(state)
+    solver.eval_density(state)
     rho = state.particle_rho.numpy().copy()
     solver.splat_pressure(state)
     solver.gather_pressure(state)

@@ -128,6 +128,12 @@ def table_dims(bounds, cell: float, particle_count: int) -> list[int]:
     return [int(max(3, d)) for d in np.floor(dims)]
 
 
+@wp.func
+def slot_around(cells: SortedCellsArrays, cell: wp.vec3i, offset: int):
+    """Slot of the ``offset``-th (0 to 26) of the 27 cells around and including ``cell``."""
+    return cell_slot(cell + wp.vec3i(offset // 9 - 1, (offset // 3) % 3 - 1, offset % 3 - 1), cells.dims)
+
+
 class SortedCells:
     """The particles of a surface sorted by cells of width ``cell``, rebuilt by :meth:`build`.
 

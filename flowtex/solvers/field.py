@@ -1082,11 +1082,7 @@ class SolverField:
         left out while a CUDA graph is being captured, so a captured step holds kernels only,
         and :meth:`replayed` does them after the graph's replays."""
         capturing = getattr(self.surface.device, "is_capturing", False)
-        self.locate_particles(state_in)
-        if self.seam_folds is not None:
-            self.fold_across_seams(state_in)
-        self.splat_density(state_in)
-        self.gather_density(state_in)
+        self.eval_density(state_in)
         if not capturing and self.check_interval and self.step_count % self.check_interval == 0:
             self.check_density(state_in)
         self.splat_pressure(state_in)
@@ -1104,6 +1100,15 @@ class SolverField:
         if self.seam_folds is not None and (not self.surface.device.is_cuda or self.step_count % interval == 1):
             self._grow_folds_if_full()
 
+    def eval_density(self, state: State) -> None:
+        """The passes up to the density: each particle's splats (its own and its folds across
+        seams), the density field, and every particle's density and pressure read from it."""
+        self.locate_particles(state)
+        if self.seam_folds is not None:
+            self.fold_across_seams(state)
+        self.splat_density(state)
+        self.gather_density(state)
+
     def replayed(self, steps: int, state: State) -> bool:
         """The host's share of ``steps`` captured steps that just ran, ending in ``state``: the
         density check when one fell due, and the fold buffer's growth. Returns whether the fold
@@ -1112,11 +1117,7 @@ class SolverField:
         due = (self.step_count + steps) // interval > self.step_count // interval
         self.step_count += steps
         if due and self.check_interval:
-            self.locate_particles(state)
-            if self.seam_folds is not None:
-                self.fold_across_seams(state)
-            self.splat_density(state)
-            self.gather_density(state)
+            self.eval_density(state)
             self.check_density(state)
         return due and self.seam_folds is not None and self._grow_folds_if_full()
 

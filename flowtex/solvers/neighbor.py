@@ -12,7 +12,7 @@ import numpy as np
 import warp as wp
 
 from flowtex.particles import ParticleModel
-from flowtex.solvers.cells import SortedCells, SortedCellsArrays, cell_of_point, cell_slot
+from flowtex.solvers.cells import SortedCells, SortedCellsArrays, cell_of_point, slot_around
 from flowtex.solvers.integrate import integrate_particles
 from flowtex.sph import (
     grad_w_spiky,
@@ -232,7 +232,7 @@ def eval_density_sorted(
     rho = fluid_mass[fluid] * w_poly6(0.0, h, poly6)
     cell = cell_of_point(x, cells.lower, cells.inv_cell)
     for offset in range(27):
-        slot = cell_slot(cell + wp.vec3i(offset // 9 - 1, (offset // 3) % 3 - 1, offset % 3 - 1), cells.dims)
+        slot = slot_around(cells, cell, offset)
         for j in range(cells.slot_start[slot], cells.slot_end[slot]):
             # most candidates of the 27 cells lie beyond h: their normals are never read
             # (nested: a kernel's "and" reads both sides)
@@ -277,7 +277,7 @@ def eval_forces_sorted(
     viscous_accel = wp.vec3(0.0)
     cell = cell_of_point(x, cells.lower, cells.inv_cell)
     for offset in range(27):
-        slot = cell_slot(cell + wp.vec3i(offset // 9 - 1, (offset // 3) % 3 - 1, offset % 3 - 1), cells.dims)
+        slot = slot_around(cells, cell, offset)
         for j in range(cells.slot_start[slot], cells.slot_end[slot]):
             x_ij = x - cells.x[j]
             if wp.dot(x_ij, x_ij) >= h * h or j == k:
