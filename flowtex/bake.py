@@ -5,9 +5,11 @@ from __future__ import annotations
 import json
 import os
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Callable
 
@@ -73,10 +75,19 @@ class _Phases:
 class FramePipeline:
     """Bakes and writes frames in order, optionally on a worker thread beside the simulation.
 
-    ``submit`` snapshots the state, waits for the previous frame's bake to finish (so at most
-    one frame is in flight) and queues this one. Warp's CPU kernels and zlib release the
-    interpreter lock, so the bake really runs on the other core.
+    Each frame's maps go into a host buffer of a small ring (pinned memory on a GPU, so the copy
+    runs beside the next frame's steps), which returns to the ring once the writer has encoded
+    its images. A frame waits for a free buffer, so images never pile up in memory: when the
+    encoding is slower than the simulation, the bake runs at the encoding's pace, and the
+    report's ``pipeline.bound_by`` says which of the two set it.
+
+    With ``threaded``, ``submit`` snapshots the state, waits for the previous frame's bake to
+    finish (so at most one frame is in flight) and queues this one. Warp's CPU kernels and zlib
+    release the interpreter lock, so the bake really runs on the other core.
     """
+
+    # host memory the ring may hold, whatever the map sizes; two buffers at the least
+    RING_BYTES = 1 << 30
 
     def __init__(self, baker: Baker, writer: ImageWriter, phases: _Phases, *, threaded: bool):
         self.baker = baker
@@ -85,12 +96,37 @@ class FramePipeline:
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="flowtex-bake") if threaded else None
         self.in_flight: Future | None = None
         self.frames_done = 0
+        self.device = baker.device
+        # enough buffers to keep every encoder busy, and one being filled
+        wanted = 2 + -(-writer.workers // baker.images_per_frame)
+        self.buffer_count = max(2, min(wanted, self.RING_BYTES // max(baker.image_bytes, 1)))
+        self.free_buffers: list[wp.array] = []
+        self.buffers_in_use: deque[tuple[wp.array, list[Future]]] = deque()
+        self.buffers_made = 0
+
+    def _free_buffer(self) -> wp.array:
+        """A host buffer for the next frame's maps: a new one while the ring is not full, else the
+        oldest one in use, once its images are written."""
+        if not self.free_buffers and self.buffers_made < self.buffer_count:
+            self.buffers_made += 1
+            return wp.empty(self.baker.image_bytes, dtype=wp.uint8, device="cpu", pinned=self.device.is_cuda)
+        if not self.free_buffers:
+            buffer, writes = self.buffers_in_use.popleft()
+            with self.phases("wait_for_writer"):
+                wait(writes)
+            self.free_buffers.append(buffer)
+        return self.free_buffers.pop()
 
     def _bake(self, frame: int, state: State) -> None:
+        buffer = self._free_buffer()
         with self.phases("bake"):
-            maps = self.baker.bake(state)
-        for stem, image in maps.items():
-            self.writer.submit(f"{stem}.{frame:04d}.png", image)
+            maps = self.baker.bake_into(state, buffer)
+            ready = None
+            if self.device.is_cuda:
+                copied = wp.record_event(wp.Event(self.device))
+                ready = partial(wp.synchronize_event, copied)
+        writes = [self.writer.submit(f"{stem}.{frame:04d}.png", image, ready) for stem, image in maps.items()]
+        self.buffers_in_use.append((buffer, writes))
         self.frames_done = frame
 
     def submit(self, frame: int, state: State) -> None:
@@ -123,6 +159,22 @@ class FramePipeline:
                 self.pool.shutdown(wait=True)
             with self.phases("write"):
                 self.writer.close()
+
+    def summary(self) -> dict:
+        """The report's ``pipeline``: what producing and encoding the frames took, and which was slower.
+
+        The frames are produced by the simulation and the bake (on the CPU on two threads, which
+        the larger of the two bounds) and encoded by the writer's threads together; the slower
+        side bounds the bake's wall time."""
+        seconds = self.phases.seconds
+        simulate, bake = seconds.get("simulate", 0.0), seconds.get("bake", 0.0)
+        produce = max(simulate, bake) if self.pool is not None else simulate + bake
+        encode = self.writer.encode_seconds / self.writer.workers
+        return {"encode_workers": self.writer.workers, "host_buffers": self.buffers_made,
+                "produce_s": round(produce, 4), "encode_s": round(self.writer.encode_seconds, 4),
+                "encode_per_worker_s": round(encode, 4),
+                "wait_for_writer_s": round(seconds.get("wait_for_writer", 0.0), 4),
+                "bound_by": "encoding" if encode > produce else "simulation"}
 
 
 def bake(
@@ -242,6 +294,8 @@ def bake(
         report["timings_s"]["wall"] = round(time.perf_counter() - started, 4)
         if "simulation" in locals() and report.get("particles"):
             report.update(_measurements(simulation, baker))
+        if pipeline is not None:
+            report["pipeline"] = pipeline.summary()
         _write_report(out_dir, report)
     return BakeResult(out_dir=out_dir, files=list(writer.written), report=report, mesh=mesh)
 

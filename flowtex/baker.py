@@ -136,18 +136,43 @@ def splat_particles_to_texels(
                 if r_path >= radius or wp.dot(n, texel_normal[t]) < FACING_COS:
                     continue
                 r = wp.length(texel - x)
+                # with several fluids only the per-fluid sums are added here; their totals
+                # follow in sum_fluid_shares, which saves two atomics per texel visited
                 if r < radius:
                     w = volume * w_poly6(r, radius, poly6)
-                    wp.atomic_add(texel_fraction, t, w)
                     if per_fluid:
                         wp.atomic_add(texel_fluid_fraction, t, fluid, w)
+                    else:
+                        wp.atomic_add(texel_fraction, t, w)
                     if with_velocity:
                         wp.atomic_add(texel_velocity, t, w * v)
                 if with_trail:
                     w_path = volume * w_poly6(r_path, radius, poly6)
-                    wp.atomic_add(texel_trail, t, w_path)
                     if per_fluid:
                         wp.atomic_add(texel_trail_fluid, t, fluid, w_path)
+                    else:
+                        wp.atomic_add(texel_trail, t, w_path)
+
+
+@wp.kernel
+def sum_fluid_shares(
+    texel_fluid_fraction: wp.array2d(dtype=float),
+    texel_trail_fluid: wp.array2d(dtype=float),
+    with_trail: int,
+    texel_fraction: wp.array(dtype=float),
+    texel_trail: wp.array(dtype=float),
+):
+    """Each texel's fluid fraction (and trail) over all fluids, from the per-fluid sums."""
+    t = wp.tid()
+    fraction = float(0.0)
+    trail = float(0.0)
+    for f in range(texel_fluid_fraction.shape[1]):
+        fraction += texel_fluid_fraction[t, f]
+        if with_trail:
+            trail += texel_trail_fluid[t, f]
+    texel_fraction[t] = fraction
+    if with_trail:
+        texel_trail[t] = trail
 
 
 @dataclass(frozen=True, eq=False)
@@ -563,6 +588,7 @@ class Baker:
         self.image_slots = image_slots(self.maps, texel_map.width, texel_map.height, fluids)
         last = self.image_slots[self.maps[-1]]
         self.image_bytes = last.offset + last.size
+        self._device_buffer: wp.array | None = None
         self.passes = ["gather"] + [m for m in self.maps if m != "color"]
 
     def checkpoint(self) -> dict[str, np.ndarray]:
@@ -606,6 +632,10 @@ class Baker:
                      self.texel_trail_fluid],
             device=device,
         )
+        if self.per_fluid:
+            wp.launch(sum_fluid_shares, dim=self.texel_count,
+                      inputs=[self.texel_fluid_fraction, self.texel_trail_fluid, int(self.with_trail)],
+                      outputs=[self.texel_fraction, self.texel_trail], device=device)
         if self.with_trail:
             self.previous_x.assign(state.particle_x)
 
@@ -615,14 +645,32 @@ class Baker:
         Stain and wetness accumulate: call once per frame, in order. Every image is a view of one
         host buffer of its own, so it stays valid while the next frames bake.
         """
+        self._gather_first(state)
+        return self.unpack(self.compose().numpy())
+
+    def bake_into(self, state: State, host_buffer: wp.array) -> dict[str, np.ndarray]:
+        """:meth:`bake` into ``host_buffer`` (``image_bytes`` uint8 on the CPU, pinned when the
+        baker is on a GPU), whose views it returns. On a GPU the copy is queued behind the
+        composition and the call returns before it lands: record an event after this call and
+        wait for it before reading the images."""
+        self._gather_first(state)
+        if self.device.is_cpu:
+            self.compose(host_buffer)
+        else:
+            if self._device_buffer is None:
+                self._device_buffer = wp.empty(self.image_bytes, dtype=wp.uint8, device=self.device)
+            wp.copy(host_buffer, self.compose(self._device_buffer))
+        return self.unpack(host_buffer.numpy())
+
+    def _gather_first(self, state: State) -> None:
         self.gather(state)
         if self.dye_at_start is None:
             self.dye_at_start = self._dye_totals()
-        return self.unpack(self.compose().numpy())
 
-    def compose(self) -> wp.array:
+    def compose(self, buffer: wp.array | None = None) -> wp.array:
         """Advances stain, wetness and the remembered dye by the last :meth:`gather`, and composes
-        every map asked for into a new device buffer of ``image_bytes`` bytes (``image_slots``)."""
+        every map asked for into ``buffer`` (a new one when None) of ``image_bytes`` bytes
+        (``image_slots``) on the baker's device, which it returns."""
         if "color" in self.maps and self.per_fluid:
             wp.launch(remember_dye, dim=self.texel_count,
                       inputs=[self.texel_fraction, self.texel_fluid_fraction, self.fluid_color, self.srgb8_of_linear12],
@@ -635,7 +683,8 @@ class Baker:
             wp.launch(dry_wetness, dim=self.texel_count,
                       inputs=[self.texel_trail, math.exp(-self.frame_dt / self.dry_time)],
                       outputs=[self.wetness], device=self.device)
-        buffer = wp.empty(self.image_bytes, dtype=wp.uint8, device=self.device)
+        if buffer is None:
+            buffer = wp.empty(self.image_bytes, dtype=wp.uint8, device=self.device)
         for name, slot in self.image_slots.items():
             self._compose_map(name, self._device_view(buffer, slot, name))
         return buffer
@@ -650,6 +699,11 @@ class Baker:
             else:
                 images[name] = view
         return images
+
+    @property
+    def images_per_frame(self) -> int:
+        """Images a frame's maps make: one per map, one per fluid for the masks."""
+        return sum(len(self.fluid_names) if name == "mask" else 1 for name in self.image_slots)
 
     def _dye_totals(self) -> np.ndarray:
         """Each fluid's fraction integrated over the surface: the dye the last gathered frame's

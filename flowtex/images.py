@@ -1,15 +1,18 @@
 """Colour conversions and image files: every file is written under a temporary name and renamed.
 
-PNG encoding runs in a small thread pool while the next frame simulates (zlib releases the
+PNG encoding runs in a thread pool while the next frame simulates (zlib releases the
 interpreter lock), so writing images overlaps the simulation.
 """
 
 from __future__ import annotations
 
 import os
+import threading
+import time
 import uuid
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 from PIL import Image
@@ -65,19 +68,45 @@ def write_png(path: Path, image: np.ndarray) -> None:
     write_atomically(path, lambda tmp: Image.fromarray(image).save(tmp, format="PNG", compress_level=PNG_COMPRESS_LEVEL))
 
 
-class ImageWriter:
-    """Writes images in background threads; ``close`` waits and re-raises the first failure."""
+def default_encode_workers() -> int:
+    """Threads that encode PNGs: all cores but the one driving the simulation, at least two
+    (which the 2-core CPU bake shares with its simulation and bake threads), at most eight."""
+    return max(2, min(8, (os.cpu_count() or 2) - 1))
 
-    def __init__(self, folder: Path, workers: int = 2):
+
+class ImageWriter:
+    """Writes images in background threads; ``close`` waits and re-raises the first failure.
+
+    Attributes:
+        written: Every path written, in the order their writes were collected.
+        encode_seconds: Thread time spent encoding and writing, summed over the workers [s].
+    """
+
+    def __init__(self, folder: Path, workers: int | None = None):
         self.folder = Path(folder)
-        self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="flowtex-png")
+        self.workers = workers or default_encode_workers()
+        self.pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="flowtex-png")
         self.pending: list[tuple[Path, Future]] = []
         self.written: list[Path] = []
+        self.encode_seconds = 0.0
+        self._lock = threading.Lock()
 
-    def submit(self, name: str, image: np.ndarray) -> None:
+    def submit(self, name: str, image: np.ndarray, ready: Callable[[], None] | None = None) -> Future:
+        """Queues ``image`` to be written as ``name``; ``ready``, when given, is called first on the
+        worker and returns once the image's memory holds it (a GPU copy still in flight)."""
         path = self.folder / name
-        self.pending.append((path, self.pool.submit(write_png, path, image)))
+        future = self.pool.submit(self._write, path, image, ready)
+        self.pending.append((path, future))
         self._collect(block=False)
+        return future
+
+    def _write(self, path: Path, image: np.ndarray, ready: Callable[[], None] | None) -> None:
+        if ready is not None:
+            ready()
+        start = time.perf_counter()
+        write_png(path, image)
+        with self._lock:
+            self.encode_seconds += time.perf_counter() - start
 
     def _collect(self, block: bool) -> None:
         still = []

@@ -72,6 +72,19 @@ def turn_gravity(
     time[0] = time[0] + wp.float64(dt[0])
 
 
+@wp.kernel
+def eval_peak_speed_accel(
+    particle_v: wp.array(dtype=wp.vec3),
+    particle_accel: wp.array(dtype=wp.vec3),
+    peak_sq: wp.array(dtype=float),
+):
+    """Largest squared speed and squared acceleration over the particles, into ``peak_sq[0]``
+    and ``peak_sq[1]`` (zeroed before): the step planner reads two numbers, not two arrays."""
+    i = wp.tid()
+    wp.atomic_max(peak_sq, 0, wp.dot(particle_v[i], particle_v[i]))
+    wp.atomic_max(peak_sq, 1, wp.dot(particle_accel[i], particle_accel[i]))
+
+
 def gravity_in_model(gravity_world, rotation: Rotation, time: float) -> np.ndarray:
     """Gravity seen from the model's own frame at ``time``, as the model turns in the world
     (what :func:`turn_gravity` computes each step, here on the host's device)."""
@@ -110,6 +123,8 @@ class Simulation:
         self.gravity_world = np.asarray(scene.gravity, dtype=np.float64) / particles.meters_per_unit
         self.control = Control.create(self.gravity_world, surface.device)
         self.stats = StepStatistics()
+        self._peak_sq = wp.zeros(2, dtype=float, device=surface.device)
+        self._peaks: tuple[float, float] | None = None
         # a step of zero length evaluates the starting state's forces, which the first frame's
         # time step must respect (particles started on top of each other push hard)
         self.solver.step(self.state, self.next_state, self.control)
@@ -138,10 +153,12 @@ class Simulation:
                                     if name.startswith("solver.")})
         self.time = float(arrays["time"])
         self.stats = StepStatistics(**json.loads(str(arrays["stats"])))
+        self._peaks = None
 
     def stable_dt(self) -> tuple[float, str]:
         """The largest stable step for the current state (times the scene's time_step_factor),
         and which limit sets it."""
+        self._peaks = None
         dt, limit, _ = self._plan_step()
         return dt, limit
 
@@ -149,9 +166,8 @@ class Simulation:
         """The largest stable step, the limit that sets it, and the largest acceleration."""
         p = self.particles
         h = p.smoothing_length
-        speed = float(np.sqrt((self.state.particle_v.numpy() ** 2).sum(axis=1).max(initial=0.0)))
-        accel = self.solver.particle_accel.numpy()
-        accel_max = float(np.sqrt((accel**2).sum(axis=1).max(initial=0.0))) + float(np.linalg.norm(self.gravity_world))
+        speed, accel_max = self._peak_speed_accel()
+        accel_max += float(np.linalg.norm(self.gravity_world))
         # the Courant limit is the sound's while the fluid is slower than sound, else the flow's
         limits = {"sound" if speed <= p.sound_speed_max else "speed": CFL_SOUND * h / (p.sound_speed_max + speed)}
         if p.viscosity_max > 0.0:
@@ -160,6 +176,18 @@ class Simulation:
             limits["force"] = CFL_FORCE * math.sqrt(h / accel_max)
         name = min(limits, key=limits.get)
         return limits[name] * self.scene.time_step_factor, name, accel_max
+
+    def _peak_speed_accel(self) -> tuple[float, float]:
+        """The fastest particle's speed and the largest solver acceleration of the current state,
+        reduced on the device once per state: the planner and the statistics share them."""
+        if self._peaks is None:
+            self._peak_sq.zero_()
+            wp.launch(eval_peak_speed_accel, dim=self.particles.particle_count,
+                      inputs=[self.state.particle_v, self.solver.particle_accel], outputs=[self._peak_sq],
+                      device=self.surface.device)
+            speed_sq, accel_sq = self._peak_sq.numpy()
+            self._peaks = (math.sqrt(float(speed_sq)), math.sqrt(float(accel_sq)))
+        return self._peaks
 
     def advance_frame(self, frame: int) -> None:
         """Simulates one frame's time.
@@ -170,6 +198,8 @@ class Simulation:
         """
         remaining = self.frame_dt
         substeps = 0
+        # the state may have been changed between frames (a validation case holds its walls)
+        self._peaks = None
         h = self.particles.smoothing_length
         while remaining > 0.0:
             dt_stable, limit, accel_max = self._plan_step()
@@ -203,6 +233,7 @@ class Simulation:
             else:
                 self._step()
             self.state, self.next_state = self.next_state, self.state
+        self._peaks = None
         if self.capture and self.solver.replayed(steps, self.state):
             self._graphs.clear()
         self.time += steps * dt
@@ -220,7 +251,7 @@ class Simulation:
         s.steps += count
         s.dt_min, s.dt_max = min(s.dt_min, dt), max(s.dt_max, dt)
         s.limited_by[limit] += count
-        speed = float(np.sqrt((self.state.particle_v.numpy() ** 2).sum(axis=1).max(initial=0.0)))
+        speed, _ = self._peak_speed_accel()
         s.cfl_max = max(s.cfl_max, (self.particles.sound_speed_max + speed) * dt / self.particles.smoothing_length)
 
     def _record(self, frame: int, substeps: int) -> None:

@@ -1,11 +1,14 @@
 """The bake end to end: where dye lands in UV, seams, determinism, reports, and what is kept on failure."""
 
 import json
+import time
 
 import numpy as np
 import pytest
 import warp as wp
 from PIL import Image
+
+import flowtex.images
 
 from flowtex.bake import bake
 from flowtex.baker import Baker
@@ -186,6 +189,42 @@ def fail_at_frame(monkeypatch, failing_frame: int, error: BaseException) -> None
         original(self, frame)
 
     monkeypatch.setattr(Simulation, "advance_frame", advance_frame)
+
+
+def slow_down(monkeypatch, owner, name: str, seconds: float) -> None:
+    """Makes ``owner.name`` sleep ``seconds`` before doing its work."""
+    original = getattr(owner, name)
+
+    def slowed(*args, **kwargs):
+        time.sleep(seconds)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(owner, name, slowed)
+
+
+def test_slow_encoding_sets_the_pace_and_reused_buffers_keep_every_frame_whole(tmp_path, monkeypatch, device):
+    scene = small_scene(frames=8, maps=("color", "stain"))
+    bake(uv_sphere(), scene, out_dir=tmp_path / "fast", device=device)
+    slow_down(monkeypatch, flowtex.images, "write_png", 0.05)
+    result = bake(uv_sphere(), scene, out_dir=tmp_path / "slow", device=device)
+    pipeline = result.report["pipeline"]
+    assert pipeline["bound_by"] == "encoding"
+    assert pipeline["wait_for_writer_s"] > 0.0, "the frames waited for free buffers"
+    assert 2 <= pipeline["host_buffers"] < scene.frames, "buffers are reused, not made per frame"
+    assert pipeline["encode_s"] >= 16 * 0.05
+    names = sorted(p.name for p in (tmp_path / "fast").glob("*.png"))
+    assert len(names) == 16 and names == sorted(p.name for p in (tmp_path / "slow").glob("*.png"))
+    for name in names:
+        fast = np.asarray(Image.open(tmp_path / "fast" / name))
+        slow = np.asarray(Image.open(tmp_path / "slow" / name))
+        assert np.array_equal(fast, slow), name
+
+
+def test_slow_simulation_sets_the_pace(tmp_path, monkeypatch):
+    slow_down(monkeypatch, Simulation, "advance_frame", 0.1)
+    pipeline = bake(uv_sphere(), small_scene(frames=4), out_dir=tmp_path, device="cpu").report["pipeline"]
+    assert pipeline["bound_by"] == "simulation"
+    assert pipeline["produce_s"] >= 0.3 > pipeline["encode_per_worker_s"]
 
 
 def test_failed_bake_keeps_finished_frames_and_says_where_it_stopped(tmp_path, monkeypatch):

@@ -185,6 +185,7 @@ def test_a_frame_is_one_host_buffer_whose_images_outlive_the_next_frame(device):
     compose(baker, texel_fraction=np.zeros(SIZE * SIZE), texel_fluid_fraction=0 * shares)
 
     assert set(first) == {"color", "stain", "wetness", "mask_red", "mask_blue", "flow", "composite"}
+    assert baker.images_per_frame == len(first)
     assert all(np.shares_memory(first["color"].base, image) for image in first.values())
     for name, image in first.items():
         np.testing.assert_array_equal(image, kept[name], err_msg=name)
