@@ -221,7 +221,8 @@ def run_bake(args: argparse.Namespace) -> int:
     say(f"wrote {len(result.files)} images ({', '.join(scene.maps)}) x {report['frames_written']} frames "
         f"at {scene.resolution}x{scene.resolution} to {out}/, and report.json")
     say(f"{report['particles']['count']} particles, {report['steps']['steps']} steps, "
-        f"{report['timings_s']['wall']:.1f} s on {report['device']}; density compression max "
+        f"{report['timings_s']['wall']:.1f} s on {report['device']} (paced by the {report['pipeline']['bound_by']}); "
+        f"density compression max "
         f"{100 * errors['density_compression_max']:.1f}%, CFL max {errors['cfl_max']:.2f}, "
         f"particles lost {errors['particles_lost']}")
     if args.usd or args.usdz:
