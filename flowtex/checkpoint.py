@@ -19,12 +19,14 @@ from flowtex.mesh_io import MeshData
 from flowtex.scene import Scene
 
 CHECKPOINT_NAME = "checkpoint.npz"
+# raised whenever the arrays a checkpoint holds change, so an older one is refused by name
+CHECKPOINT_FORMAT = 2
 
 
 def fingerprint(mesh: MeshData, scene: Scene, device: str) -> str:
     """A digest of everything that decides the images: the mesh's geometry and UVs, every scene
-    setting and the device (CPU and GPU round differently)."""
-    digest = hashlib.sha256()
+    setting and the device (CPU and GPU round differently), and the checkpoint's format."""
+    digest = hashlib.sha256(f"flowtex checkpoint {CHECKPOINT_FORMAT}".encode())
     for array in (mesh.points, mesh.faces, mesh.face_uvs):
         digest.update(np.ascontiguousarray(array).tobytes())
     digest.update(repr(scene).encode())
@@ -52,8 +54,9 @@ def load(out_dir: Path, key: str) -> tuple[int, dict, dict] | None:
         return None
     with np.load(path) as data:
         if str(data["fingerprint"]) != key:
-            raise FlowtexError(f"{path}: this checkpoint was made with another mesh, other settings or another "
-                               "device; resume with the same command, or bake again without --resume")
+            raise FlowtexError(f"{path}: this checkpoint was made with another mesh, other settings, another "
+                               "device or an older flowtex; resume with the same command and version, or bake "
+                               "again without --resume")
         simulation = {k[len("sim/"):]: data[k] for k in data.files if k.startswith("sim/")}
         baker = {k[len("baker/"):]: data[k] for k in data.files if k.startswith("baker/")}
         return int(data["frame"]), simulation, baker

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import traceback
 from pathlib import Path
@@ -176,15 +177,27 @@ def scene_from_args(args: argparse.Namespace) -> Scene:
     return scene
 
 
-def _quiet_warp(debug: bool) -> None:
-    """Warp's start-up banner and module messages are noise to a user, unless debugging."""
+def _quiet_warp(debug: bool, quiet: bool = False) -> None:
+    """Warp's start-up banner and module messages are noise to a user, unless debugging. With
+    ``quiet`` Warp also starts with the process's stderr on /dev/null: on a machine without a
+    CUDA driver, Warp's native code prints a warning that no Python setting reaches."""
     import warp as wp
 
     wp.config.log_level = wp.LOG_INFO if debug else wp.LOG_WARNING
+    if quiet and not debug:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        try:
+            with open(os.devnull, "w") as null:
+                os.dup2(null.fileno(), 2)
+                wp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
 
 
 def run_bake(args: argparse.Namespace) -> int:
-    _quiet_warp(args.debug)
+    _quiet_warp(args.debug, args.quiet)
     from flowtex.bake import bake
 
     scene = scene_from_args(args)
@@ -255,7 +268,7 @@ def run_preview(args: argparse.Namespace) -> int:
 
 
 def run_study_command(args: argparse.Namespace) -> int:
-    _quiet_warp(args.debug)
+    _quiet_warp(args.debug, args.quiet)
     from flowtex.study import format_table, run_study
 
     grid = StudyGrid(solvers=args.solvers, particle_counts=args.particles, field_resolutions=args.field_resolutions,

@@ -8,6 +8,7 @@ import pytest
 import warp as wp
 from PIL import Image
 
+import flowtex.checkpoint
 import flowtex.images
 
 from flowtex.bake import bake
@@ -304,3 +305,7 @@ def test_resume_refuses_a_checkpoint_of_other_settings(tmp_path, monkeypatch):
     monkeypatch.setattr(Simulation, "advance_frame", original)
     with pytest.raises(FlowtexError, match="another mesh, other settings"):
         bake(uv_sphere(), small_scene(frames=5, seed=9), out_dir=tmp_path, device="cpu", resume=True)
+    # a checkpoint of another format, the same settings: refused, not read as if it were current
+    monkeypatch.setattr(flowtex.checkpoint, "CHECKPOINT_FORMAT", flowtex.checkpoint.CHECKPOINT_FORMAT + 1)
+    with pytest.raises(FlowtexError, match="an older flowtex"):
+        bake(uv_sphere(), small_scene(frames=5), out_dir=tmp_path, device="cpu", resume=True)

@@ -7,6 +7,8 @@ import sys
 import pytest
 
 from flowtex.cli import main
+from flowtex.mesh_io import write_obj
+from flowtex.primitives import uv_sphere
 
 SHARED = ["spot_triangulated.obj", "spot_quadrangulated.obj", "bunny.off", "fuze.obj", "Duck.glb",
           "BoxTextured.glb", "torus.obj", "tube.obj", "camelhead.off", "cube_no_bottom.obj", "capsule.obj"]
@@ -45,6 +47,13 @@ def test_debug_shows_the_traceback(tmp_path):
     result = run_cli("bake", str(tmp_path / "nope.obj"), "--debug", cwd=tmp_path)
     assert not list(tmp_path.glob("*_flowtex")), "no output folder for a mesh that cannot be read"
     assert result.returncode == 2 and "Traceback" in result.stderr
+
+
+def test_quiet_bake_prints_nothing(tmp_path):
+    # not even Warp's own warning on a machine without a CUDA driver (CI has none)
+    write_obj(uv_sphere(), tmp_path / "sphere.obj")
+    result = run_cli("bake", str(tmp_path / "sphere.obj"), "-o", str(tmp_path / "o"), *FAST)
+    assert result.returncode == 0 and result.stderr == "" and result.stdout == ""
 
 
 def test_unknown_option_and_bad_values_exit_2(tmp_path):
