@@ -1,4 +1,4 @@
-"""The accuracy study of docs/ACCURACY_STUDY.md: two_paints on a UV sphere, error against run time.
+"""The accuracy study of docs/ACCURACY.md ("Study"): two_paints on a UV sphere, error against run time.
 
     python benchmarks/study_cpu.py [--device cpu|cuda] [--out docs/images/study] [--quick]
 
