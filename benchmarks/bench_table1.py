@@ -5,9 +5,10 @@
 Moro et al. 2007, Table 1, ran the igea model with particle textures of 256^2, 512^2 and 1024^2
 (52,566, 227,130 and 1,009,540 particles) against field maps of 128^2 to 1024^2 on a GeForce
 8800 GTX, and marked with * the settings whose simulation was not stable. This runs the same
-grid on a UV sphere flowtex makes itself (128 x 64 segments, one chart; igea is not public
-domain), the particles spread over the whole surface, for the field solver and, beside it, the
-exact neighbour solver. A step is one full solver step (fields or neighbour lists, density,
+grid on a UV sphere flowtex makes itself (128 x 64 segments; igea is not public domain), the
+particles spread over the whole surface, for the field solver and, beside it, the exact
+neighbour solver. The field solver works in its own atlas there, as "auto" chooses: the sphere's
+UVs put each pole at a point per fan triangle (docs/FIELD_SOLVER.md, section 3). A step is one full solver step (fields or neighbour lists, density,
 pressure, integration and surface walk), median over blocks of steps, device synchronised; on
 CUDA it is replayed as a captured graph where the step can be captured. The paper's frame rates
 are one step per frame.

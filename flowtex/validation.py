@@ -17,17 +17,20 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 import warp as wp
 
-from flowtex.particles import ParticleModel, SurfaceSampler, particles_at
+from flowtex.particles import ParticleModel, SurfaceSampler, particles_at, seed_particles
 from flowtex.primitives import rectangle, torus, uv_sphere
 from flowtex.scene import Fluid, Scene
 from flowtex.simulation import Simulation
 from flowtex.state import State
-from flowtex.surface import Surface
+from flowtex.surface import Surface, seam_edges
+
+if TYPE_CHECKING:
+    from flowtex.solvers.field import SolverField
 
 
 @dataclass(frozen=True)
@@ -117,6 +120,11 @@ def _run_frames(simulation: Simulation, frames: int, after_frame: Callable[[int]
         if after_frame is not None:
             after_frame(frame)
     return seconds
+
+
+def _field_parameterisation(simulation: Simulation) -> str | None:
+    """The UVs the field solver works in ("bake" or "atlas"); None for the neighbour solver."""
+    return getattr(simulation.solver, "parameterisation", None)
 
 
 def _locate_on_rectangle(width: float, height: float, divisions_x: int, divisions_y: int,
@@ -233,8 +241,8 @@ def _run_poiseuille(settings: Settings, device, *, stretched: bool, name: str) -
                    frames=CHANNEL_FRAMES)
     particles, state = _particles(surface, scene, face, bary, fluid, spacing, CHANNEL_SOUND_SPEED)
     simulation = Simulation(surface, particles, state, scene)
-    parameterisation = getattr(simulation.solver, "parameterisation", "bake")
-    if parameterisation != "bake":
+    parameterisation = _field_parameterisation(simulation)
+    if parameterisation not in ("bake", None):
         raise RuntimeError(f"{name}: the field solver replaced the case's UV map by its {parameterisation}")
 
     moving = fluid == 0
@@ -576,7 +584,7 @@ def dye_rotation(settings: Settings, device) -> CaseResult:
     quantised to 8 bits.
     """
     from flowtex.baker import Baker
-    from flowtex.particles import seed_particles, unit_mass_density
+    from flowtex.particles import unit_mass_density
     from flowtex.scene import Source
     from flowtex.texels import build_texel_map
 
@@ -650,8 +658,131 @@ def dye_rotation(settings: Settings, device) -> CaseResult:
                           "smoothing_length": float(_mesh_units(surface, particles.smoothing_length)),
                           "particles": particles.particle_count, "dye_particles": int(particle_fluid.sum()),
                           "segments": 2 * rings, "rings": rings, "resolution": DYE_RESOLUTION,
-                          "relax_seconds": RELAX_SECONDS,
+                          "relax_seconds": RELAX_SECONDS, "field_parameterisation": _field_parameterisation(simulation),
                       })
+
+
+# ---------------------------------------------------------------- the field solver against the exact sums
+
+# The field solver's seam error is measured on the particles within NEAR_SEAM h of a seam of its
+# parameterisation, whose kernels reach furthest across, against those more than FAR_FROM_SEAMS h
+# from every seam, whose kernels reach none (docs/ACCURACY.md, "The field solver at seams").
+NEAR_SEAM = 0.5
+FAR_FROM_SEAMS = 1.5
+
+
+@dataclass
+class Sums:
+    """The SPH sums at every particle, float64 in simulation units: density (N,), pressure and
+    viscous accelerations (N, 3); ``viscous`` is None when no fluid is viscous."""
+
+    density: np.ndarray
+    pressure: np.ndarray
+    viscous: np.ndarray | None
+
+
+def stirred_fluid(mesh, particle_count: int, source, *, viscosity: float = 0.01,
+                  device=None) -> tuple[Surface, ParticleModel, State]:
+    """One fluid seeded over ``source`` (a :class:`flowtex.scene.Source`) at rest spacing, every
+    particle given a random tangent velocity (normal components of unit variance, simulation
+    units) so that the viscous sums are not zero: what the field solver's sums are compared on."""
+    surface = Surface.from_mesh(mesh, device=device)
+    scene = Scene(particle_count=particle_count, coverage=1.0, fluids=[Fluid(viscosity=viscosity, source=source)])
+    particles, state = seed_particles(surface, scene)
+    velocity = np.random.default_rng(1).normal(size=(particles.particle_count, 3))
+    state.particle_v.assign(_in_face_planes(surface, state.particle_face.numpy(), velocity).astype(np.float32))
+    return surface, particles, state
+
+
+def pairwise_sums(surface: Surface, particles: ParticleModel, state: State) -> Sums:
+    """The neighbour solver's exact pairwise sums at ``state``, without its artificial viscosity
+    (the field solver has none)."""
+    from flowtex.solvers.neighbor import SolverNeighbor
+
+    solver = SolverNeighbor(surface, particles, artificial_viscosity=0.0, search="lists")
+    solver.find_neighbors(state)
+    solver.eval_density(state)
+    density = state.particle_rho.numpy().astype(np.float64)
+    solver.eval_pressure_force(state)
+    pressure = solver.particle_accel.numpy().astype(np.float64)
+    if not particles.has_viscosity:
+        return Sums(density, pressure, None)
+    solver.eval_viscosity_force(state)
+    return Sums(density, pressure, solver.particle_accel.numpy() - pressure)
+
+
+def field_sums(solver: SolverField, state: State) -> Sums:
+    """The field solver's sums at ``state``: its passes up to the accelerations, no step."""
+    solver.eval_density(state)
+    density = state.particle_rho.numpy().astype(np.float64)
+    solver.splat_pressure(state)
+    solver.gather_pressure(state)
+    pressure = solver.particle_accel.numpy().astype(np.float64)
+    if not solver.viscous:
+        return Sums(density, pressure, None)
+    solver.splat_viscosity(state)
+    solver.gather_viscosity(state)
+    return Sums(density, pressure, solver.particle_accel.numpy() - pressure)
+
+
+def sum_errors(values: Sums, exact: Sums, where: np.ndarray) -> dict[str, float]:
+    """How far ``values`` are from ``exact`` over the particles ``where`` (a mask): the mean
+    relative density error, and the relative L2 errors of the pressure and viscous accelerations
+    (the force is a sum of large terms of either sign, so it is compared as a whole)."""
+    def relative_l2(a: np.ndarray, b: np.ndarray) -> float:
+        return float(np.linalg.norm(a[where] - b[where]) / np.linalg.norm(b[where]))
+
+    errors = {"density": float(np.mean(np.abs(values.density[where] - exact.density[where]) / exact.density[where])),
+              "pressure": relative_l2(values.pressure, exact.pressure)}
+    if values.viscous is not None and exact.viscous is not None:
+        errors["viscous"] = relative_l2(values.viscous, exact.viscous)
+    return errors
+
+
+def seam_distance(solver: SolverField, x: np.ndarray) -> np.ndarray:
+    """Distance from each point ``x`` (N, 3) [simulation units] to the nearest seam edge of the
+    field solver's parameterisation, in smoothing lengths; inf where it has no seams."""
+    from flowtex.solvers.field import segment_distance
+
+    surface = solver.surface
+    faces = surface.host_faces
+    seams = seam_edges(faces, surface.face_adjacent.numpy().astype(np.int64), solver.field_grid.host_face_uvs)
+    ends = surface.host_points[np.stack([faces[seams[:, 0], (seams[:, 1] + 1) % 3],
+                                         faces[seams[:, 0], (seams[:, 1] + 2) % 3]], axis=1)]
+    distance = np.full(len(x), np.inf)
+    for a, b in ends:
+        distance = np.minimum(distance, segment_distance(x, a, b))
+    return distance / solver.particles.smoothing_length
+
+
+def field_seam_errors(surface: Surface, particles: ParticleModel, state: State, resolution: int, *,
+                      where: np.ndarray | None = None, **options) -> dict[str, float]:
+    """The field solver's sums against the exact pairwise sums near seams and far from them.
+
+    ``options`` go to :class:`flowtex.solvers.field.SolverField` (``fold_seams``,
+    ``parameterisation``, ``distance``). Returns the errors of :func:`sum_errors` over the
+    particles ``where`` (default all), as "density_measured", "pressure_measured",
+    "viscous_measured"; over those of them within NEAR_SEAM h of a seam, as "..._near"; over
+    those more than FAR_FROM_SEAMS h from every seam, as "..._far" (each left out where there
+    are none); "measured_particles", "near_particles" and "far_particles", how many there are;
+    "charts", "kernel_texels" (the median kernel radius) and "folds_per_particle".
+    """
+    from flowtex.solvers.field import SolverField
+
+    solver = SolverField(surface, particles, resolution=resolution, check_interval=0, **options)
+    values = field_sums(solver, state)
+    exact = pairwise_sums(surface, particles, state)
+    gap = seam_distance(solver, state.particle_x.numpy().astype(np.float64))
+    where = np.ones(len(gap), dtype=bool) if where is None else where
+    errors = {}
+    for side, chosen in (("measured", where), ("near", where & (gap < NEAR_SEAM)),
+                         ("far", where & (gap > FAR_FROM_SEAMS))):
+        errors[f"{side}_particles"] = int(chosen.sum())
+        if chosen.any():
+            errors.update({f"{name}_{side}": value for name, value in sum_errors(values, exact, chosen).items()})
+    folds = int(solver.splats.fold_count.numpy()[0]) if solver.seam_folds is not None else 0
+    return {**errors, "charts": solver.field_grid.island_count, "kernel_texels": solver.kernel_texels,
+            "folds_per_particle": folds / particles.particle_count}
 
 
 CASES: dict[str, Callable[[Settings, str], CaseResult]] = {

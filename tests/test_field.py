@@ -13,10 +13,11 @@ from flowtex.bake import bake
 from flowtex.particles import seed_particles
 from flowtex.primitives import plane, uv_sphere
 from flowtex.scene import Fluid, Scene, Source, load_scene
-from flowtex.solvers.field import SolverField
-from flowtex.solvers.neighbor import SolverNeighbor
+from flowtex.mesh_io import unwrap_uvs
+from flowtex.solvers.field import SolverField, vertices_split_within_charts
 from flowtex.state import Control
 from flowtex.surface import Surface
+from flowtex.validation import field_seam_errors, field_sums, pairwise_sums, stirred_fluid, sum_errors
 
 SAMPLES = Path(__file__).parent.parent / "samples"
 
@@ -87,92 +88,53 @@ def test_viscosity_split_reproduces_the_pairwise_sum_exactly(random_fluid):
 # --- convergence to the neighbour solver ------------------------------------------------------------
 
 
-def configuration(mesh, count: int, source: Source, device: str, viscosity: float = 0.01):
-    """Particles at rest positions with random tangent velocities (so the viscous force is not zero)."""
-    surface = Surface.from_mesh(mesh, device=device)
-    scene = Scene(particle_count=count, coverage=1.0, fluids=[Fluid(viscosity=viscosity, source=source)])
-    particles, state = seed_particles(surface, scene)
-    rng = np.random.default_rng(1)
-    normal = surface.host_face_normal[state.particle_face.numpy()]
-    v = rng.normal(size=(particles.particle_count, 3))
-    v -= np.einsum("nd,nd->n", v, normal)[:, None] * normal
-    state.particle_v.assign(v.astype(np.float32))
-    return surface, particles, state
-
-
-def pairwise_reference(surface, particles, state):
-    """Density, pressure and viscous accelerations of the neighbour solver (no artificial viscosity,
-    which the field solver does not have)."""
-    solver = SolverNeighbor(surface, particles, artificial_viscosity=0.0, search="lists")
-    solver.find_neighbors(state)
-    solver.eval_density(state)
-    rho = state.particle_rho.numpy().copy()
-    solver.eval_pressure_force(state)
-    pressure = solver.particle_accel.numpy().copy()
-    solver.eval_viscosity_force(state)
-    return rho, pressure, solver.particle_accel.numpy() - pressure
-
-
-def field_values(surface, particles, state, resolution: int, **options):
+def field_errors(surface, particles, state, resolution: int, where=None, **options) -> dict[str, float]:
+    """The field solver's sums at ``resolution`` against the exact pairwise sums, over ``where``."""
     solver = SolverField(surface, particles, resolution=resolution, check_interval=0, **options)
-    solver.eval_density(state)
-    rho = state.particle_rho.numpy().copy()
-    solver.splat_pressure(state)
-    solver.gather_pressure(state)
-    pressure = solver.particle_accel.numpy().copy()
-    if not solver.viscous:
-        return rho, pressure, None
-    solver.splat_viscosity(state)
-    solver.gather_viscosity(state)
-    return rho, pressure, solver.particle_accel.numpy() - pressure
+    where = np.ones(particles.particle_count, dtype=bool) if where is None else where
+    return sum_errors(field_sums(solver, state), pairwise_sums(surface, particles, state), where)
 
 
-def errors(reference, values, where) -> tuple[float, float, float]:
-    """Mean relative density error, and relative L2 errors of the pressure and viscous forces."""
-    (rho0, pressure0, viscous0), (rho, pressure, viscous) = reference, values
-
-    def relative(a, b):
-        return float(np.linalg.norm(a[where] - b[where]) / np.linalg.norm(b[where]))
-
-    return float(np.mean(np.abs(rho[where] - rho0[where]) / rho0[where])), relative(pressure, pressure0), relative(viscous, viscous0)
-
-
-def assert_converges(table: dict[int, tuple], small: tuple[float, float, float]) -> None:
-    names = ("density", "pressure force", "viscous force")
+def assert_converges(table: dict[int, dict[str, float]], small: dict[str, float]) -> None:
     resolutions = sorted(table)
-    for k, name in enumerate(names):
-        values = [table[r][k] for r in resolutions]
+    for name, bound in small.items():
+        values = [table[r][name] for r in resolutions]
         assert all(b < a for a, b in zip(values, values[1:])), f"{name} error does not fall with resolution: {values}"
-        assert values[-1] < small[k], f"{name} error at {resolutions[-1]}^2 is {values[-1]:.4f}"
+        assert values[-1] < bound, f"{name} error at {resolutions[-1]}^2 is {values[-1]:.4f}"
 
 
 def test_fields_converge_to_pairwise_sums_on_a_plane(device):
-    surface, particles, state = configuration(plane(divisions=16), 700, Source(kind="uv_rect", rect=(0.1, 0.1, 0.9, 0.9)), device)
-    reference = pairwise_reference(surface, particles, state)
-    everywhere = np.ones(particles.particle_count, dtype=bool)
-    table = {r: errors(reference, field_values(surface, particles, state, r), everywhere) for r in (64, 128, 256)}
+    surface, particles, state = stirred_fluid(plane(divisions=16), 700, Source(kind="uv_rect", rect=(0.1, 0.1, 0.9, 0.9)),
+                                              device=device)
+    table = {r: field_errors(surface, particles, state, r) for r in (64, 128, 256)}
     # measured: density 2.9%, 0.7%, 0.17%; pressure 19%, 4.2%, 1.0%; viscosity 4.2%, 1.3%, 0.44%
-    assert_converges(table, small=(0.005, 0.03, 0.015))
+    assert_converges(table, small={"density": 0.005, "pressure": 0.03, "viscous": 0.015})
 
 
 def test_paper_metric_distance_is_exact_on_an_affine_map(device):
     """On a plane with uniform UVs the metric distance of eq. 13 is the 3D distance: the paper's
     kernel and flowtex's default give the same fields."""
-    surface, particles, state = configuration(plane(divisions=8), 300, Source(kind="uv_rect", rect=(0.1, 0.1, 0.9, 0.9)), device)
-    metric = field_values(surface, particles, state, 128, distance="metric")
-    exact = field_values(surface, particles, state, 128, distance="surface")
-    for a, b in zip(metric, exact):
+    surface, particles, state = stirred_fluid(plane(divisions=8), 300, Source(kind="uv_rect", rect=(0.1, 0.1, 0.9, 0.9)),
+                                              device=device)
+    metric = field_sums(SolverField(surface, particles, resolution=128, distance="metric", check_interval=0), state)
+    exact = field_sums(SolverField(surface, particles, resolution=128, distance="surface", check_interval=0), state)
+    for a, b in zip(dataclasses.astuple(metric), dataclasses.astuple(exact)):
         np.testing.assert_allclose(a, b, rtol=2e-3, atol=2e-3 * np.abs(b).max())
+
+
+def away_from_poles(surface, state) -> np.ndarray:
+    """Particles of a unit UV sphere with |y| < 0.7 (mesh units)."""
+    return np.abs(state.particle_x.numpy()[:, 1] * surface.stats.length_unit) < 0.7
 
 
 def test_fields_converge_to_pairwise_sums_on_a_sphere_away_from_the_poles(device):
     mesh = uv_sphere(segments=32, rings=16)
-    surface, particles, state = configuration(mesh, 1000, Source(kind="sphere", center=(0.0, 0.0, 0.0), radius=2.0), device)
-    reference = pairwise_reference(surface, particles, state)
-    away_from_poles = np.abs(state.particle_x.numpy()[:, 1] * surface.stats.length_unit) < 0.7  # mesh units
-    table = {r: errors(reference, field_values(surface, particles, state, r), away_from_poles) for r in (64, 128, 256)}
+    surface, particles, state = stirred_fluid(mesh, 1000, Source(kind="sphere", center=(0.0, 0.0, 0.0), radius=2.0),
+                                              device=device)
+    where = away_from_poles(surface, state)
+    table = {r: field_errors(surface, particles, state, r, where, parameterisation="bake") for r in (64, 128, 256)}
     # measured: density 4.1%, 1.0%, 0.23%; pressure 32%, 6.6%, 1.7%; viscosity 5.0%, 1.7%, 0.6%
-    assert_converges(table, small=(0.006, 0.04, 0.015))
+    assert_converges(table, small={"density": 0.006, "pressure": 0.04, "viscous": 0.015})
 
 
 def test_kernel_footprint_is_the_oriented_ellipse_of_the_metric(device):
@@ -182,8 +144,8 @@ def test_kernel_footprint_is_the_oriented_ellipse_of_the_metric(device):
     mesh = plane(divisions=4)
     shear = np.array([[0.8, 0.3], [0.0, 0.5]])
     mesh = dataclasses.replace(mesh, face_uvs=0.1 + mesh.face_uvs @ shear.T)
-    surface, particles, state = configuration(mesh, 1, Source(kind="uv_rect", rect=(0.5, 0.3, 0.52, 0.32)), device,
-                                              viscosity=0.0)
+    surface, particles, state = stirred_fluid(mesh, 1, Source(kind="uv_rect", rect=(0.5, 0.3, 0.52, 0.32)),
+                                              viscosity=0.0, device=device)
     solver = SolverField(surface, particles, resolution=128, distance="metric", parameterisation="bake", check_interval=0)
     solver.locate_particles(state)
     solver.splat_density(state)
@@ -204,33 +166,50 @@ def test_kernel_footprint_is_the_oriented_ellipse_of_the_metric(device):
 # --- seams ----------------------------------------------------------------------------------------
 
 
-def near_seam_density_error(surface, particles, state, reference, fold: bool, resolution: int, where=None,
-                            **options) -> tuple[float, float]:
-    """Mean relative density error of particles within h/2 of a seam of the solver's
-    parameterisation, and of particles more than 1.5 h from any (among ``where``)."""
-    solver = SolverField(surface, particles, resolution=resolution, fold_seams=True, check_interval=0, **options)
-    ends = solver.seam_folds.arrays.edge_end.numpy()
-    x = state.particle_x.numpy()
-    a, d = ends[:, 0], ends[:, 1] - ends[:, 0]
-    t = np.clip(np.einsum("nsd,sd->ns", x[:, None, :] - a[None], d) / np.einsum("sd,sd->s", d, d)[None], 0.0, 1.0)
-    gap = np.linalg.norm(x[:, None, :] - (a[None] + t[..., None] * d[None]), axis=2).min(axis=1) / particles.smoothing_length
-    rho = field_values(surface, particles, state, resolution, fold_seams=fold, **options)[0]
-    error = np.abs(rho - reference) / reference
-    where = np.ones(len(x), dtype=bool) if where is None else where
-    return float(error[(gap < 0.5) & where].mean()), float(error[(gap > 1.5) & where].mean())
-
-
 def test_fold_carries_fluid_across_a_sphere_meridian(device):
     """The UV sphere's seam runs inside its one chart, from u = 1 back to u = 0. (Away from the
     poles: each triangle of a pole's fan has a UV apex of its own, with gaps between them.)"""
-    surface, particles, state = configuration(uv_sphere(), 800, Source(kind="sphere", center=(0.0, 0.0, 0.0), radius=2.0), device)
-    reference = pairwise_reference(surface, particles, state)[0]
-    away_from_poles = np.abs(state.particle_x.numpy()[:, 1] * surface.stats.length_unit) < 0.7  # mesh units
-    folded, interior = near_seam_density_error(surface, particles, state, reference, True, 256, away_from_poles)
-    unfolded, _ = near_seam_density_error(surface, particles, state, reference, False, 256, away_from_poles)
+    surface, particles, state = stirred_fluid(uv_sphere(), 800, Source(kind="sphere", center=(0.0, 0.0, 0.0), radius=2.0),
+                                              device=device)
+    where = away_from_poles(surface, state)
+    folded = field_seam_errors(surface, particles, state, 256, where=where, parameterisation="bake")
+    unfolded = field_seam_errors(surface, particles, state, 256, where=where, parameterisation="bake", fold_seams=False)
     # measured: 7% without the fold, 0.2% with it, as in the interior
-    assert unfolded > 0.05
-    assert folded < 2.0 * interior + 0.005
+    assert unfolded["density_near"] > 0.05
+    assert folded["density_near"] < 2.0 * folded["density_far"] + 0.005
+
+
+def test_fold_into_the_same_chart_adds_no_particle_twice(device):
+    """Near a UV sphere's poles the fold's image lands in the particle's own chart, where its
+    own kernel reaches too (the seams between the fan's triangles, and the meridian where a
+    kernel spans the whole width in UV): the texels its own splat visits take nothing from the
+    fold. (Before that rule the density there was 9% too high, the pressure force off by 3 times itself.)"""
+    surface, particles, state = stirred_fluid(uv_sphere(segments=32, rings=16), 500,
+                                              Source(kind="sphere", center=(0.0, 0.0, 0.0), radius=2.0), viscosity=0.0,
+                                              device=device)
+    latitude = np.abs(state.particle_x.numpy()[:, 1] * surface.stats.length_unit)
+    where = (latitude > np.sin(np.radians(45.0))) & (latitude < np.sin(np.radians(70.0)))
+    errors = field_errors(surface, particles, state, 128, where, parameterisation="bake")
+    # measured: density 0.28%, pressure force 4.4%
+    assert errors["density"] < 0.01
+    assert errors["pressure"] < 0.1
+
+
+def test_auto_takes_its_own_atlas_where_a_vertex_lies_at_many_points_of_one_chart():
+    """A UV sphere's poles (a point per triangle of each fan) and the corner of a torus's two
+    seams (four points) need more images than the fold's one per chart: "auto" unwraps instead."""
+    from flowtex.primitives import torus
+
+    for mesh in (uv_sphere(), torus(1.0, 0.4, 40, 16)):
+        surface = Surface.from_mesh(mesh, device="cpu")
+        assert vertices_split_within_charts(surface, surface.host_face_uvs) > 0
+        particles, _ = seed_particles(surface, Scene(particle_count=50))
+        assert SolverField(surface, particles, resolution=64, check_interval=0).parameterisation == "atlas"
+    # a plane and the solver's own atlas have none
+    flat = Surface.from_mesh(plane(divisions=4), device="cpu")
+    assert vertices_split_within_charts(flat, flat.host_face_uvs) == 0
+    sphere = Surface.from_mesh(uv_sphere(), device="cpu")
+    assert vertices_split_within_charts(sphere, unwrap_uvs(sphere.host_points, sphere.host_faces)) == 0
 
 
 @pytest.mark.parametrize("parameterisation", ["bake", "atlas"])
@@ -240,15 +219,14 @@ def test_fold_removes_most_of_the_seam_error_on_spot(shared_meshes, parameterisa
     from flowtex.mesh_io import load_mesh
 
     mesh = load_mesh(shared_meshes / "spot_triangulated.obj")
-    surface, particles, state = configuration(mesh, 2500, Source(kind="sphere", center=(0.0, 0.0, 0.0), radius=100.0), "cpu",
-                                              viscosity=0.0)
-    reference = pairwise_reference(surface, particles, state)[0]
-    folded, interior = near_seam_density_error(surface, particles, state, reference, True, 256, parameterisation=parameterisation)
-    unfolded, _ = near_seam_density_error(surface, particles, state, reference, False, 256, parameterisation=parameterisation)
+    surface, particles, state = stirred_fluid(mesh, 2500, Source(kind="sphere", center=(0.0, 0.0, 0.0), radius=100.0),
+                                              viscosity=0.0, device="cpu")
+    folded = field_seam_errors(surface, particles, state, 256, parameterisation=parameterisation)
+    unfolded = field_seam_errors(surface, particles, state, 256, parameterisation=parameterisation, fold_seams=False)
     # measured at 256^2 (bake / atlas): 20% / 13% without, 2.5% / 0.9% with; interior 2.3% / 0.7%
-    assert unfolded > 0.1
-    assert folded < unfolded / 4.0
-    assert folded < 1.5 * interior + 0.01
+    assert unfolded["density_near"] > 0.1
+    assert folded["density_near"] < unfolded["density_near"] / 4.0
+    assert folded["density_near"] < 1.5 * folded["density_far"] + 0.01
 
 
 # --- what is allocated and run --------------------------------------------------------------------

@@ -15,10 +15,17 @@ SMALL = 500
 LARGE = 2000
 
 
+# The field solver's tests use 128^2 fields: 6 texels per h in the basin and 14 on the dye's
+# sphere at the test size, resolved (docs/FIELD_SOLVER.md asks 5 for forces within a few
+# percent), and a quarter of the default's cost.
+FIELD_RESOLUTION = 128
+
+
 @functools.cache
-def run(name: str, device: str, *, solver: str = "neighbor", count: int = SMALL,
-        time_step_factor: float = 1.0) -> CaseResult:
-    return CASES[name](Settings(solver=solver, particle_count=count, time_step_factor=time_step_factor), device)
+def run(name: str, device: str, *, solver: str = "neighbor", count: int = SMALL, time_step_factor: float = 1.0,
+        field_resolution: int = 256) -> CaseResult:
+    return CASES[name](Settings(solver=solver, particle_count=count, field_resolution=field_resolution,
+                                time_step_factor=time_step_factor), device)
 
 
 # --- the analytic answers themselves ----------------------------------------------------------
@@ -127,6 +134,21 @@ def test_paper_pressure_force_holds_the_fluid_at_twice_the_weight_of_the_column(
     assert 2.1 < run("hydrostatic", device).details["pressure_over_weight"] < 2.8
 
 
+def test_field_solver_settles_the_basin_like_the_neighbour_solver(device):
+    field = run("hydrostatic", device, solver="field", field_resolution=FIELD_RESOLUTION)
+    neighbor = run("hydrostatic", device)
+
+    # the split of the pressure sum is exact, so the field solver carries the same twice the
+    # weight (measured 2.469 against 2.476)
+    assert field.details["pressure_over_weight"] == pytest.approx(neighbor.details["pressure_over_weight"], rel=0.02)
+    # measured 0.133 off the fitted line (the neighbour solver 0.105)
+    assert field.errors["pressure_shape_l2"] < 0.18
+    # without the neighbour solver's artificial viscosity twice its spurious velocities remain
+    # (measured 0.0116 rms and 0.053 at most, in units of sqrt(g D))
+    assert field.errors["velocity_rms"] < 0.02
+    assert field.errors["velocity_max"] < 0.08
+
+
 # --- geodesics ------------------------------------------------------------------------------
 
 
@@ -184,6 +206,24 @@ def test_dye_error_falls_with_more_particles(device):
     # measured 0.46 of the coarse error at four times the particles (first order in h)
     assert fine.error < 0.7 * coarse.error
     assert fine.errors["dye_conservation"] < 0.005
+
+
+def test_field_solver_turns_the_dye_round_the_sphere_and_back(device):
+    field = run("dye_rotation", device, solver="field", field_resolution=FIELD_RESOLUTION)
+    neighbor = run("dye_rotation", device)
+
+    # the UV sphere's poles lie at a point per fan triangle, more images than the seam fold
+    # makes; on those UVs the field solver's fluid heated until the turn broke up (dye_l2 1.0,
+    # particles 1.1 radii off), so it works in its own atlas
+    assert field.details["field_parameterisation"] == "atlas"
+    # measured 0.325 of the blob's norm (the neighbour solver 0.297, and 0.345 without its
+    # artificial viscosity, which the field solver does not have); particles 0.23 radii off
+    assert field.errors["dye_l2"] < 0.42
+    assert field.error < 1.4 * neighbor.error
+    assert field.errors["position_rms"] < 0.35
+    # measured 9e-4 and 1.3%
+    assert field.errors["dye_conservation"] < 0.005
+    assert field.errors["dye_total"] < 0.03
 
 
 def test_settings_are_what_a_study_sweeps():

@@ -59,9 +59,10 @@ SPLAT_REACH = 2.0
 # Kernel radius cap [texels]: a face whose UVs are squeezed to nothing would otherwise splat over
 # the whole grid. Kernels wider than this are cut (and counted in the diagnostics).
 MAX_SPLAT_RADIUS_TEXELS = 256.0
-# A particle is folded into the chart across a seam only if its image there lies this many h
-# (in its own chart's metric) from where it already splats: the two sides of a seam inside one
-# chart (a sphere's meridian) are far apart, a seam whose sides coincide in UV needs no fold.
+# Across a seam inside the particle's own chart, a particle is folded only where the seam's two
+# sides lie this many h apart (in its own chart's metric) at the point nearest to it: the two
+# sides of a sphere's meridian are far apart, those between the triangles of a pole's fan nearly
+# meet, and the particle's own kernel already reaches across them.
 FOLD_MIN_SEPARATION = 2.0
 # With distance="surface" the texels visited are those of the metric ellipse grown, per face, by
 # how much the metric shrinks over the faces within h of it (so the ellipse holds every texel whose
@@ -204,6 +205,26 @@ def uv_stretch(surface: Surface, face_uvs: np.ndarray) -> float:
     return float(ratio[order][np.searchsorted(area, 0.99 * area[-1])])
 
 
+def vertices_split_within_charts(surface: Surface, face_uvs: np.ndarray) -> int:
+    """How many vertices ``face_uvs`` place at more than two UV points of one chart, like a UV
+    sphere's poles (a point per triangle of the fan). A particle near such a vertex has
+    neighbours at all of those points, and the seam fold gives it one image per chart."""
+    corners = surface.host_faces.reshape(-1)
+    live = np.abs(_uv_areas(face_uvs)) > 0.0
+    island = np.repeat(_uv_islands(surface, face_uvs, live)[0], 3)
+    uv = np.round(np.asarray(face_uvs, dtype=np.float64).reshape(-1, 2) * 1.0e6)
+    places = np.unique(np.column_stack([corners, island, uv])[island >= 0], axis=0)
+    _, copies = np.unique(places[:, :2], axis=0, return_counts=True)
+    return int((copies > 2).sum())
+
+
+def _uv_areas(face_uvs: np.ndarray) -> np.ndarray:
+    """Signed UV area of each face, shape (F,)."""
+    uvs = np.asarray(face_uvs, dtype=np.float64)
+    a, b = uvs[:, 1] - uvs[:, 0], uvs[:, 2] - uvs[:, 0]
+    return 0.5 * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+
+
 def _uv_islands(surface: Surface, face_uvs: np.ndarray, live: np.ndarray) -> tuple[np.ndarray, int]:
     """Charts of ``face_uvs``: faces joined by edges that are not seams, shape (F,), int64; -1 off ``live``."""
     faces = surface.host_faces
@@ -329,7 +350,7 @@ class SeamFolds:
             near = np.asarray(near, dtype=np.int64)
             if len(near) == 0:
                 continue
-            gap = _segment_distance(centroid[near], p0[e], p1[e])
+            gap = segment_distance(centroid[near], p0[e], p1[e])
             for f in near[gap < h + face_radius[near]]:
                 lists[f].append(e)
         start = np.zeros(len(faces) + 1, dtype=np.int32)
@@ -346,7 +367,8 @@ class SeamFolds:
         return SeamFolds(edge_count=len(seams), arrays=arrays)
 
 
-def _segment_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def segment_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from each point x (N, 3) to the segment from a to b, shape (N,)."""
     d = b - a
     t = np.clip((x - a) @ d / max(float(d @ d), 1e-300), 0.0, 1.0)
     return np.linalg.norm(x - (a + t[:, None] * d), axis=1)
@@ -491,15 +513,30 @@ def corner_weight(grid: FieldGridArrays, p: wp.vec2, k: int, island: int):
 
 
 @wp.func
+def in_footprint(grid: FieldGridArrays, p: wp.vec2, face: int, x: int, y: int, h: float):
+    """Whether texel (x, y) lies in the ellipse of texels a splat at p from ``face`` visits."""
+    return footprint_distance(grid.face_metric[face], float(x) - p[0], float(y) - p[1]) < grid.face_footprint[face] * h
+
+
+@wp.func
 def own_splat_distance(grid: FieldGridArrays, p: wp.vec2, face: int, c: wp.vec2i, particle_x: wp.vec3, particle_n: wp.vec3,
                        k: KernelConstants):
     """Distance at which the reader's own splat reached corner texel c, or h where it did not."""
-    g = grid.face_metric[face]
-    dx = float(c[0]) - p[0]
-    dy = float(c[1]) - p[1]
-    if footprint_distance(g, dx, dy) >= grid.face_footprint[face] * k.h:
+    if not in_footprint(grid, p, face, c[0], c[1], k.h):
         return k.h
-    return splat_distance(grid, grid.face_island[face], g, c[0], c[1], dx, dy, particle_x, particle_n, k)
+    return splat_distance(grid, grid.face_island[face], grid.face_metric[face], c[0], c[1], float(c[0]) - p[0],
+                          float(c[1]) - p[1], particle_x, particle_n, k)
+
+
+@wp.func
+def folds_into_own_chart(grid: FieldGridArrays, splats: SplatList, s: int):
+    """Whether splat s is a fold into its particle's own chart (across a seam inside one chart,
+    like a sphere's meridian). Such a fold skips the texels the particle's own splat visits:
+    it evaluates each texel at the true 3D distance, as the own splat does, so where the two
+    footprints overlap (a kernel wide enough in UV to reach across, near a sphere's poles) the
+    texel would take the particle twice."""
+    j = splats.particle[s]
+    return s != j and grid.face_island[splats.face[s]] == grid.face_island[splats.face[j]]
 
 
 # --- the passes ----------------------------------------------------------------------------------
@@ -549,8 +586,8 @@ def fold_across_edge(grid: FieldGridArrays, seams: SeamFoldArrays, edge: int, is
     The side it lies on: the one whose chart is its own; where neither is (a seam between two
     other charts, near a corner where three meet), the side its 3D position is on. When both
     sides belong to its chart (a seam inside one chart, like a sphere's meridian), it goes to
-    the side where its image lands far (FOLD_MIN_SEPARATION h) from p; the image on its own side
-    is its mirror next to itself."""
+    the side whose point of the seam nearest to it lies far (FOLD_MIN_SEPARATION h) from p in
+    UV; the point on its own side lies within h of it."""
     fold = Fold()
     fold.face = -1
     a = seams.edge_end[edge, 0]
@@ -586,7 +623,7 @@ def fold_across_edge(grid: FieldGridArrays, seams: SeamFoldArrays, edge: int, is
             j = grid.face_jacobian[face]
             anchor_uv = (1.0 - t) * seams.edge_uv[edge, side, 0] + t * seams.edge_uv[edge, side, 1]
             uv = anchor_uv + wp.inverse(grid.face_metric[face]) * (wp.transpose(j) * offset)
-            gap = uv - p
+            gap = anchor_uv - p
             if target != island or footprint_distance(g_own, gap[0], gap[1]) > FOLD_MIN_SEPARATION * h:
                 fold.face = face
                 fold.uv = uv
@@ -687,10 +724,13 @@ def splat_density_field(
     x_j = particle_x[j]
     n_j = face_normal[particle_face[j]]
     m = fluid_mass[particle_fluid[j]]
+    own_chart = folds_into_own_chart(grid, splats, s)
     rows = footprint_rows(p, g, grid.face_footprint[face] * k.h, grid.resolution)
     for y in range(rows[0], rows[1] + 1):
         span = footprint_row_span(p, g, grid.face_footprint[face] * k.h, y, grid.resolution)
         for x in range(span[0], span[1] + 1):
+            if own_chart and in_footprint(grid, splats.uv[j], splats.face[j], x, y, k.h):
+                continue
             d = splat_distance(grid, island, g, x, y, float(x) - p[0], float(y) - p[1], x_j, n_j, k)
             if d < k.h:
                 wp.atomic_add(field_density, y, x, m * w_poly6(d, k.h, k.poly6))
@@ -772,10 +812,13 @@ def splat_pressure_fields(
     n_j = face_normal[particle_face[j]]
     half_volume = 0.5 * fluid_mass[particle_fluid[j]] / particle_rho[j]
     pressure = particle_pressure[j]
+    own_chart = folds_into_own_chart(grid, splats, s)
     rows = footprint_rows(p, g, grid.face_footprint[face] * k.h, grid.resolution)
     for y in range(rows[0], rows[1] + 1):
         span = footprint_row_span(p, g, grid.face_footprint[face] * k.h, y, grid.resolution)
         for x in range(span[0], span[1] + 1):
+            if own_chart and in_footprint(grid, splats.uv[j], splats.face[j], x, y, k.h):
+                continue
             dx = float(x) - p[0]
             dy = float(y) - p[1]
             d = splat_distance(grid, island, g, x, y, dx, dy, x_j, n_j, k)
@@ -875,10 +918,13 @@ def splat_viscosity_fields(
     fluid = particle_fluid[j]
     volume = fluid_mass[fluid] / particle_rho[j]
     nu = fluid_viscosity[fluid]
+    own_chart = folds_into_own_chart(grid, splats, s)
     rows = footprint_rows(p, g, grid.face_footprint[face] * k.h, grid.resolution)
     for y in range(rows[0], rows[1] + 1):
         span = footprint_row_span(p, g, grid.face_footprint[face] * k.h, y, grid.resolution)
         for x in range(span[0], span[1] + 1):
+            if own_chart and in_footprint(grid, splats.uv[j], splats.face[j], x, y, k.h):
+                continue
             d = splat_distance(grid, island, g, x, y, float(x) - p[0], float(y) - p[1], x_j, n_j, k)
             if d < k.h:
                 lap = volume * lap_w_viscosity(d, k.h, k.visc_lap)
@@ -991,7 +1037,8 @@ class SolverField:
             "metric": the paper's distance sqrt(du^T G du) with G of the particle's face, exact
             where the UV map is affine over a kernel and off by the change of J over h elsewhere.
         parameterisation: "bake": the bake UVs; "atlas": an xatlas atlas of the solver's own;
-            "auto": the bake UVs unless they stretch kernels more than MAX_BAKE_UV_STRETCH.
+            "auto": the bake UVs unless they stretch kernels more than MAX_BAKE_UV_STRETCH or
+            place a vertex at more than two points of one chart (:func:`vertices_split_within_charts`).
         fold_seams: Fold particles near a seam into the chart across it. Off, fluid on one side
             of a seam does not feel the other (kept for measuring what the fold does).
         check_interval: Steps between two density checks against exact pairwise sums (0: never).
@@ -1008,7 +1055,8 @@ class SolverField:
         if parameterisation not in ("auto", "bake", "atlas"):
             raise ValueError(f"parameterisation must be 'auto', 'bake' or 'atlas', got {parameterisation!r}")
         if parameterisation == "auto":
-            parameterisation = "atlas" if uv_stretch(surface, surface.host_face_uvs) > MAX_BAKE_UV_STRETCH else "bake"
+            distorted = uv_stretch(surface, surface.host_face_uvs) > MAX_BAKE_UV_STRETCH
+            parameterisation = "atlas" if distorted or vertices_split_within_charts(surface, surface.host_face_uvs) else "bake"
         self.distance = distance
         self.parameterisation = parameterisation
         self.surface = surface
