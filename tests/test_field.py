@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import warp as wp
 
 from flowtex.bake import bake
 from flowtex.particles import seed_particles
@@ -104,8 +103,8 @@ def assert_converges(table: dict[int, dict[str, float]], small: dict[str, float]
 
 
 def test_fields_converge_to_pairwise_sums_on_a_plane(device):
-    surface, particles, state = stirred_fluid(plane(divisions=16), 700, Source(kind="uv_rect", rect=(0.1, 0.1, 0.9, 0.9)),
-                                              device=device)
+    inner = Source(kind="uv_rect", rect=(0.1, 0.1, 0.9, 0.9))
+    surface, particles, state = stirred_fluid(plane(divisions=16), 700, inner, device=device)
     table = {r: field_errors(surface, particles, state, r) for r in (64, 128, 256)}
     # measured: density 2.9%, 0.7%, 0.17%; pressure 19%, 4.2%, 1.0%; viscosity 4.2%, 1.3%, 0.44%
     assert_converges(table, small={"density": 0.005, "pressure": 0.03, "viscous": 0.015})
@@ -114,8 +113,8 @@ def test_fields_converge_to_pairwise_sums_on_a_plane(device):
 def test_paper_metric_distance_is_exact_on_an_affine_map(device):
     """On a plane with uniform UVs the metric distance of eq. 13 is the 3D distance: the paper's
     kernel and flowtex's default give the same fields."""
-    surface, particles, state = stirred_fluid(plane(divisions=8), 300, Source(kind="uv_rect", rect=(0.1, 0.1, 0.9, 0.9)),
-                                              device=device)
+    inner = Source(kind="uv_rect", rect=(0.1, 0.1, 0.9, 0.9))
+    surface, particles, state = stirred_fluid(plane(divisions=8), 300, inner, device=device)
     metric = field_sums(SolverField(surface, particles, resolution=128, distance="metric", check_interval=0), state)
     exact = field_sums(SolverField(surface, particles, resolution=128, distance="surface", check_interval=0), state)
     for a, b in zip(dataclasses.astuple(metric), dataclasses.astuple(exact)):
@@ -169,8 +168,8 @@ def test_kernel_footprint_is_the_oriented_ellipse_of_the_metric(device):
 def test_fold_carries_fluid_across_a_sphere_meridian(device):
     """The UV sphere's seam runs inside its one chart, from u = 1 back to u = 0. (Away from the
     poles: each triangle of a pole's fan has a UV apex of its own, with gaps between them.)"""
-    surface, particles, state = stirred_fluid(uv_sphere(), 800, Source(kind="sphere", center=(0.0, 0.0, 0.0), radius=2.0),
-                                              device=device)
+    everywhere = Source(kind="sphere", center=(0.0, 0.0, 0.0), radius=2.0)
+    surface, particles, state = stirred_fluid(uv_sphere(), 800, everywhere, device=device)
     where = away_from_poles(surface, state)
     folded = field_seam_errors(surface, particles, state, 256, where=where, parameterisation="bake")
     unfolded = field_seam_errors(surface, particles, state, 256, where=where, parameterisation="bake", fold_seams=False)
@@ -214,7 +213,7 @@ def test_auto_takes_its_own_atlas_where_a_vertex_lies_at_many_points_of_one_char
 
 @pytest.mark.parametrize("parameterisation", ["bake", "atlas"])
 def test_fold_removes_most_of_the_seam_error_on_spot(shared_meshes, parameterisation):
-    """Spot's 13 UV charts (or the 39 of the solver's own atlas): without the fold, fluid at a seam
+    """Spot's 13 UV charts (or the 59 of the solver's own atlas): without the fold, fluid at a seam
     misses what lies across it."""
     from flowtex.mesh_io import load_mesh
 
@@ -223,7 +222,7 @@ def test_fold_removes_most_of_the_seam_error_on_spot(shared_meshes, parameterisa
                                               viscosity=0.0, device="cpu")
     folded = field_seam_errors(surface, particles, state, 256, parameterisation=parameterisation)
     unfolded = field_seam_errors(surface, particles, state, 256, parameterisation=parameterisation, fold_seams=False)
-    # measured at 256^2 (bake / atlas): 20% / 13% without, 2.5% / 0.9% with; interior 2.3% / 0.7%
+    # measured at 256^2 (bake / atlas): 19.8% / 22.9% without, 2.3% / 0.96% with; interior 1.9% / 0.59%
     assert unfolded["density_near"] > 0.1
     assert folded["density_near"] < unfolded["density_near"] / 4.0
     assert folded["density_near"] < 1.5 * folded["density_far"] + 0.01
