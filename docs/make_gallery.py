@@ -7,7 +7,8 @@
 
 Other options: ``--device`` (default cpu), ``--no-gif``.
 
-Each ``samples/<name>.toml`` is baked on the CPU (``--device`` to change it) on a UV sphere,
+Each ``samples/<name>.toml`` but the paper's scenes (``paper_*.toml``, pictured by
+docs/make_paper_pictures.py) is baked on the CPU (``--device`` to change it) on a UV sphere,
 ``flowtex.primitives.uv_sphere(segments=64, rings=32)``, or on the mesh a comment line in the
 sample names:
 
@@ -51,6 +52,7 @@ GALLERY_START = "<!-- gallery: made by docs/make_gallery.py; edits between these
 GALLERY_END = "<!-- end of gallery -->"
 
 DEFAULT_MESH = "uv_sphere(segments=64, rings=32)"
+PAPER_SAMPLE_PREFIX = "paper_"
 VIEWS = ((30.0, 25.0), (150.0, 10.0), (-90.0, -25.0))
 """(yaw, pitch) of the strip's views [degrees]: front right looking down, back left, and the side
 from below, where fluid that ran down under gravity ends up."""
@@ -99,14 +101,17 @@ def read_sample(path: Path) -> Sample:
 
 
 def find_samples(only: list[str] | None) -> list[Sample]:
+    """The samples to picture: those named in ``only``, else every sample but the paper's scenes,
+    which docs/make_paper_pictures.py pictures on their own meshes (the 227k one wants a GPU)."""
     samples = [read_sample(p) for p in sorted(SAMPLES.glob("*.toml"))]
-    if only:
-        known = {s.name for s in samples}
-        unknown = [name for name in only if name not in known]
-        if unknown:
-            raise SystemExit(f"make_gallery: no sample named {', '.join(unknown)} in {SAMPLES} "
-                             f"(there are: {', '.join(sorted(known))})")
-        samples = [s for s in samples if s.name in only]
+    if not only:
+        return [s for s in samples if not s.name.startswith(PAPER_SAMPLE_PREFIX)]
+    known = {s.name for s in samples}
+    unknown = [name for name in only if name not in known]
+    if unknown:
+        raise SystemExit(f"make_gallery: no sample named {', '.join(unknown)} in {SAMPLES} "
+                         f"(there are: {', '.join(sorted(known))})")
+    samples = [s for s in samples if s.name in only]
     return samples
 
 

@@ -77,6 +77,15 @@ def test_make_gallery_refuses_an_unknown_sample(tmp_path):
     assert not any(tmp_path.iterdir())
 
 
+def test_gallery_leaves_the_paper_scenes_to_their_own_script(monkeypatch):
+    monkeypatch.syspath_prepend(str(SCRIPT.parent))
+    import make_gallery
+
+    names = {sample.name for sample in make_gallery.find_samples(None)}
+    assert "two_paints" in names and not any(name.startswith("paper_") for name in names)
+    assert [s.name for s in make_gallery.find_samples(["paper_bunny"])] == ["paper_bunny"]
+
+
 @pytest.mark.parametrize("command", ["bake", "preview", "study"])
 def test_guide_documents_every_cli_option(command):
     text = GUIDE.read_text(encoding="utf-8")
