@@ -122,9 +122,13 @@ def _run_frames(simulation: Simulation, frames: int, after_frame: Callable[[int]
     return seconds
 
 
-def _field_parameterisation(simulation: Simulation) -> str | None:
-    """The UVs the field solver works in ("bake" or "atlas"); None for the neighbour solver."""
-    return getattr(simulation.solver, "parameterisation", None)
+def _field_details(simulation: Simulation) -> dict:
+    """For the field solver, the UVs it works in ("bake" or "atlas") and the median radius of a
+    kernel in texels (what its error scales with); nothing for the neighbour solver."""
+    if simulation.scene.solver != "field":
+        return {}
+    return {"field_parameterisation": simulation.solver.parameterisation,
+            "field_kernel_texels": simulation.solver.kernel_texels}
 
 
 def _locate_on_rectangle(width: float, height: float, divisions_x: int, divisions_y: int,
@@ -241,8 +245,9 @@ def _run_poiseuille(settings: Settings, device, *, stretched: bool, name: str) -
                    frames=CHANNEL_FRAMES)
     particles, state = _particles(surface, scene, face, bary, fluid, spacing, CHANNEL_SOUND_SPEED)
     simulation = Simulation(surface, particles, state, scene)
-    parameterisation = _field_parameterisation(simulation)
-    if parameterisation not in ("bake", None):
+    field = _field_details(simulation)
+    parameterisation = field.get("field_parameterisation", "bake")
+    if parameterisation != "bake":
         raise RuntimeError(f"{name}: the field solver replaced the case's UV map by its {parameterisation}")
 
     moving = fluid == 0
@@ -271,7 +276,7 @@ def _run_poiseuille(settings: Settings, device, *, stretched: bool, name: str) -
         "rows_across": rows,
         "particles": particles.particle_count, "wall_particles": int((~moving).sum()),
         "reynolds": u_max * CHANNEL_WIDTH / CHANNEL_VISCOSITY, "mach": u_max / CHANNEL_SOUND_SPEED,
-        "simulated_seconds": simulation.time, "field_parameterisation": parameterisation,
+        "simulated_seconds": simulation.time, **field,
     })
 
 
@@ -361,7 +366,7 @@ def hydrostatic(settings: Settings, device) -> CaseResult:
         "particles": particles.particle_count,
         "wall_particles": int(fluid.sum()), "compression": BASIN_GRAVITY * BASIN_DEPTH / BASIN_SOUND_SPEED**2,
         "pressure_over_weight": scale,
-        "simulated_seconds": simulation.time,
+        "simulated_seconds": simulation.time, **_field_details(simulation),
     })
 
 
@@ -458,7 +463,8 @@ def geodesic_sphere(settings: Settings, device) -> CaseResult:
                       simulation.stats.steps, {"segments": 2 * rings, "rings": rings,
                                                "faces": surface.stats.face_count,
                                                "particles": simulation.particles.particle_count,
-                                               "simulated_seconds": simulation.time})
+                                               "simulated_seconds": simulation.time,
+                                               **_field_details(simulation)})
 
 
 def torus_geodesics(x0: np.ndarray, v0: np.ndarray, times: np.ndarray, major: float = TORUS_MAJOR_RADIUS,
@@ -551,7 +557,8 @@ def geodesic_torus(settings: Settings, device) -> CaseResult:
                       simulation.stats.steps, {"segments": segments, "rings": rings,
                                                "faces": surface.stats.face_count,
                                                "particles": simulation.particles.particle_count,
-                                               "simulated_seconds": simulation.time})
+                                               "simulated_seconds": simulation.time,
+                                               **_field_details(simulation)})
 
 
 # ---------------------------------------------------------------- dye transport
@@ -658,7 +665,7 @@ def dye_rotation(settings: Settings, device) -> CaseResult:
                           "smoothing_length": float(_mesh_units(surface, particles.smoothing_length)),
                           "particles": particles.particle_count, "dye_particles": int(particle_fluid.sum()),
                           "segments": 2 * rings, "rings": rings, "resolution": DYE_RESOLUTION,
-                          "relax_seconds": RELAX_SECONDS, "field_parameterisation": _field_parameterisation(simulation),
+                          "relax_seconds": RELAX_SECONDS, **_field_details(simulation),
                       })
 
 

@@ -15,9 +15,9 @@ SMALL = 500
 LARGE = 2000
 
 
-# The field solver's tests use 128^2 fields: 6 texels per h in the basin and 14 on the dye's
-# sphere at the test size, resolved (docs/FIELD_SOLVER.md asks 5 for forces within a few
-# percent), and a quarter of the default's cost.
+# The field solver's tests use 128^2 fields: a kernel's median radius is 8 texels in the basin
+# and on the dye's sphere at the test size, resolved (docs/FIELD_SOLVER.md asks 5 for forces
+# within a few percent), at a quarter of the default's cost.
 FIELD_RESOLUTION = 128
 
 
@@ -216,6 +216,7 @@ def test_field_solver_turns_the_dye_round_the_sphere_and_back(device):
     # makes; on those UVs the field solver's fluid heated until the turn broke up (dye_l2 1.0,
     # particles 1.1 radii off), so it works in its own atlas
     assert field.details["field_parameterisation"] == "atlas"
+    assert field.details["field_kernel_texels"] > 5.0
     # measured 0.325 of the blob's norm (the neighbour solver 0.297, and 0.345 without its
     # artificial viscosity, which the field solver does not have); particles 0.23 radii off
     assert field.errors["dye_l2"] < 0.42
