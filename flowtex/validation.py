@@ -5,6 +5,10 @@ Every case is ``run(settings, device) -> CaseResult`` in :data:`CASES`; its size
 ``settings.particle_count``, so a study sweeps it, and the tests run each at a small size. What
 each case is, its answer and the numbers measured are in ``docs/ACCURACY.md``.
 
+After the cases, the field solver's sums against the exact pairwise ones, near UV seams and far
+from them (:func:`field_seam_errors`), which ``tests/test_field.py`` and
+``benchmarks/field_seams.py`` share.
+
 The cases work in mesh units, which are metres (their constants are written so); the simulation
 runs in its own units, ``surface.stats.length_unit`` mesh units each (see flowtex/surface.py).
 What a case reads from State or Surface goes through :func:`_mesh_units`, and what it writes
