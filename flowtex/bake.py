@@ -79,7 +79,7 @@ class FramePipeline:
     runs beside the next frame's steps), which returns to the ring once the writer has encoded
     its images. A frame waits for a free buffer, so images never pile up in memory: when the
     encoding is slower than the simulation, the bake runs at the encoding's pace, and the
-    report's ``pipeline.bound_by`` says which of the two set it.
+    report's ``pipeline.bound_by`` says which stage set it.
 
     With ``threaded``, ``submit`` snapshots the state, waits for the previous frame's bake to
     finish (so at most one frame is in flight) and queues this one. Warp's CPU kernels and zlib
@@ -161,20 +161,23 @@ class FramePipeline:
                 self.writer.close()
 
     def summary(self) -> dict:
-        """The report's ``pipeline``: what producing and encoding the frames took, and which was slower.
+        """The report's ``pipeline``: what producing and encoding the frames took, and which stage
+        set the pace.
 
-        The frames are produced by the simulation and the bake (on the CPU on two threads, which
-        the larger of the two bounds) and encoded by the writer's threads together; the slower
-        side bounds the bake's wall time."""
+        The simulation and the bake produce the frames (on one thread on a GPU, where their sum
+        bounds it; on two on the CPU, where the larger does) and the writer's threads encode them
+        together; ``bound_by`` names the stage that bounds the bake's wall time: "simulation",
+        "bake" or "encoding"."""
         seconds = self.phases.seconds
-        simulate, bake = seconds.get("simulate", 0.0), seconds.get("bake", 0.0)
-        produce = max(simulate, bake) if self.pool is not None else simulate + bake
+        stages = {"simulation": seconds.get("simulate", 0.0), "bake": seconds.get("bake", 0.0)}
+        produce = max(stages.values()) if self.pool is not None else sum(stages.values())
         encode = self.writer.encode_seconds / self.writer.workers
+        bound_by = "encoding" if encode > produce else max(stages, key=stages.get)
         return {"encode_workers": self.writer.workers, "host_buffers": self.buffers_made,
+                "simulate_s": round(stages["simulation"], 4), "bake_s": round(stages["bake"], 4),
                 "produce_s": round(produce, 4), "encode_s": round(self.writer.encode_seconds, 4),
                 "encode_per_worker_s": round(encode, 4),
-                "wait_for_writer_s": round(seconds.get("wait_for_writer", 0.0), 4),
-                "bound_by": "encoding" if encode > produce else "simulation"}
+                "wait_for_writer_s": round(seconds.get("wait_for_writer", 0.0), 4), "bound_by": bound_by}
 
 
 def bake(

@@ -221,10 +221,12 @@ def test_slow_encoding_sets_the_pace_and_reused_buffers_keep_every_frame_whole(t
         assert np.array_equal(fast, slow), name
 
 
-def test_slow_simulation_sets_the_pace(tmp_path, monkeypatch):
-    slow_down(monkeypatch, Simulation, "advance_frame", 0.1)
+@pytest.mark.parametrize("stage,owner,method", [("simulation", Simulation, "advance_frame"),
+                                                 ("bake", Baker, "bake_into")])
+def test_a_slow_stage_is_named_as_the_pace_setter(tmp_path, monkeypatch, stage, owner, method):
+    slow_down(monkeypatch, owner, method, 0.1)
     pipeline = bake(uv_sphere(), small_scene(frames=4), out_dir=tmp_path, device="cpu").report["pipeline"]
-    assert pipeline["bound_by"] == "simulation"
+    assert pipeline["bound_by"] == stage
     assert pipeline["produce_s"] >= 0.3 > pipeline["encode_per_worker_s"]
 
 

@@ -89,7 +89,7 @@ def test_summary_names_what_was_written(tmp_path, shared_meshes):
                      "-p", "60", "--device", "cpu")
     assert result.returncode == 0, result.stderr
     assert "wrote 6 images" in result.stderr and "particles lost 0" in result.stderr
-    assert "(paced by the simulation)" in result.stderr or "(paced by the encoding)" in result.stderr
+    assert any(f"(paced by the {stage})" in result.stderr for stage in ("simulation", "bake", "encoding"))
 
 
 def test_usd_and_preview_flags_write_a_stage_and_previews(tmp_path, shared_meshes):
