@@ -100,22 +100,19 @@ class FramePipeline:
         # enough buffers to keep every encoder busy, and one being filled
         wanted = 2 + -(-writer.workers // baker.images_per_frame)
         self.buffer_count = max(2, min(wanted, self.RING_BYTES // max(baker.image_bytes, 1)))
-        self.free_buffers: list[wp.array] = []
         self.buffers_in_use: deque[tuple[wp.array, list[Future]]] = deque()
         self.buffers_made = 0
 
     def _free_buffer(self) -> wp.array:
         """A host buffer for the next frame's maps: a new one while the ring is not full, else the
         oldest one in use, once its images are written."""
-        if not self.free_buffers and self.buffers_made < self.buffer_count:
+        if self.buffers_made < self.buffer_count:
             self.buffers_made += 1
             return wp.empty(self.baker.image_bytes, dtype=wp.uint8, device="cpu", pinned=self.device.is_cuda)
-        if not self.free_buffers:
-            buffer, writes = self.buffers_in_use.popleft()
-            with self.phases("wait_for_writer"):
-                wait(writes)
-            self.free_buffers.append(buffer)
-        return self.free_buffers.pop()
+        buffer, writes = self.buffers_in_use.popleft()
+        with self.phases("wait_for_writer"):
+            wait(writes)
+        return buffer
 
     def _bake(self, frame: int, state: State) -> None:
         buffer = self._free_buffer()
