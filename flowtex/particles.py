@@ -331,6 +331,12 @@ class SurfaceSampler:
         return face[inside], bary[inside], points[inside]
 
 
+def _tree(points: np.ndarray) -> cKDTree:
+    """A k-d tree for one set of queries: built without balancing or node compaction, which
+    more than halve its build over millions of candidates and leave every query's answer as is."""
+    return cKDTree(points, balanced_tree=False, compact_nodes=False)
+
+
 class PoissonDisk:
     """Poisson-disk subsets of candidate points: no two accepted points, now or from earlier
     calls, closer than ``min_distance``."""
@@ -356,26 +362,29 @@ class PoissonDisk:
         previous = np.concatenate(self.accepted) if self.accepted else np.zeros((0, 3))
         eligible = np.ones(len(points), dtype=bool)
         if len(previous) and self.min_distance > 0.0:
-            eligible = cKDTree(previous).query(points, distance_upper_bound=self.min_distance)[0] == np.inf
+            eligible = _tree(previous).query(points, distance_upper_bound=self.min_distance)[0] == np.inf
         if self.min_distance <= 0.0:
             keep = np.flatnonzero(eligible)[:limit]
             if commit:
                 self.commit(points[keep])
             return keep
         rank = self.rng.permutation(len(points))
-        pairs = cKDTree(points).query_pairs(self.min_distance, output_type="ndarray")
-        # each pair as (earlier, later) in the random order
-        swap = rank[pairs[:, 0]] > rank[pairs[:, 1]]
-        pairs[swap] = pairs[swap][:, ::-1]
+        pairs = _tree(points).query_pairs(self.min_distance, output_type="ndarray")
+        # each pair as (earlier, later) in the random order, one contiguous array each
+        first, second = pairs[:, 0], pairs[:, 1]
+        swap = rank[first] > rank[second]
+        earlier, later = np.where(swap, second, first), np.where(swap, first, second)
+        del pairs, first, second, swap  # hundreds of MB at a million particles, not needed in the rounds
         taken = np.zeros(len(points), dtype=bool)
         while eligible.any():
             # pairs with a point already taken or ruled out never matter again
-            pairs = pairs[eligible[pairs[:, 0]] & eligible[pairs[:, 1]]]
+            live = eligible[earlier] & eligible[later]
+            earlier, later = earlier[live], later[live]
             chosen = eligible.copy()
-            chosen[pairs[:, 1]] = False
+            chosen[later] = False
             taken |= chosen
             eligible &= ~chosen
-            eligible[pairs[chosen[pairs[:, 0]], 1]] = False
+            eligible[later[chosen[earlier]]] = False
         keep = np.flatnonzero(taken)[:limit]
         if commit:
             self.commit(points[keep])
