@@ -16,7 +16,6 @@ synchronised, no setup, no measuring), after a small warm-up run of each solver.
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
 import math
@@ -25,7 +24,7 @@ from pathlib import Path
 
 import warp as wp
 
-from flowtex.study import StudyGrid, format_table, run_study
+from flowtex.study import StudyGrid, format_table, result_rows, run_study, write_rows
 from flowtex.validation import CASES, Settings
 
 # three particle counts, so that study.orders fits a convergence order in the particle spacing
@@ -52,48 +51,25 @@ def warm_up(device) -> None:
         CASES["geodesic_sphere"](Settings(solver=solver, particle_count=100, field_resolution=64), device)
 
 
-def rows_of(results) -> list[dict]:
-    """One flat row per run: the settings, every error, steps, wall time, and the details; None
-    where a failed run has no number."""
-    rows = []
-    for r in results:
-        s = r.settings
-        row = {"case": r.case, "solver": s.solver, "particle_count": s.particle_count,
-               "particles": r.details.get("particles"),
-               "field_resolution": s.field_resolution if s.solver == "field" else None,
-               "error_name": next(iter(r.errors), None), "error": r.error,
-               **{f"error.{k}": v for k, v in r.errors.items()},
-               "steps": r.steps, "wall_seconds": r.wall_seconds,
-               **{f"details.{k}": v for k, v in r.details.items()}}
-        rows.append({k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in row.items()})
-    return rows
-
-
-def write_csv(rows: list[dict], path: Path) -> None:
-    columns = list(dict.fromkeys(k for row in rows for k in row))
-    with path.open("w", newline="", encoding="utf-8") as file:
-        writer = csv.DictWriter(file, fieldnames=columns, restval="", lineterminator="\n")
-        writer.writeheader()
-        writer.writerows({k: "" if v is None else v for k, v in row.items()} for row in rows)
-
-
-def format_rows(rows: list[dict]) -> str:
+def format_results(results) -> str:
+    """The terminal table: per run the case's headline error (its first), the measures SHOWN
+    beside it, steps and wall time; a failed run says why."""
     lines = [f"{'case':<21}{'solver':<9}{'field':>6}{'kernel':>7}{'particles':>10}  {'error':<30}"
              f"{'other measures':<52}{'steps':>7}{'wall s':>9}"]
-    for row in rows:
-        field = str(row["field_resolution"] or "-")
+    for r in results:
+        s = r.settings
+        field = str(s.field_resolution) if s.solver == "field" else "-"
         # the field solver's median kernel radius [texels]
-        kernel = row.get("details.field_kernel_texels")
+        kernel = r.details.get("field_kernel_texels")
         kernel = "-" if kernel is None else f"{kernel:.1f}"
-        if row["error"] is not None:
-            error = f"{row['error_name']} {row['error']:.3g}"
-            other = ", ".join(f"{name} {row[f'error.{name}']:.2g}" for name in SHOWN.get(row["case"], ())
-                              if f"error.{name}" in row)
-            wall = f"{row['wall_seconds']:.2f}"
+        if math.isfinite(r.error):
+            error = f"{next(iter(r.errors), '')} {r.error:.3g}"
+            other = ", ".join(f"{name} {r.errors[name]:.2g}" for name in SHOWN.get(r.case, ()) if name in r.errors)
+            wall = f"{r.wall_seconds:.2f}"
         else:
-            error, other, wall = "failed", str(row.get("details.failure", ""))[:50], "-"
-        lines.append(f"{row['case']:<21}{row['solver']:<9}{field:>6}{kernel:>7}"
-                     f"{row['particles'] or row['particle_count']:>10}  {error:<30}{other:<52}{row['steps']:>7}{wall:>9}")
+            error, other, wall = "failed", str(r.details.get("failure", ""))[:50], "-"
+        lines.append(f"{r.case:<21}{s.solver:<9}{field:>6}{kernel:>7}"
+                     f"{r.details.get('particles') or s.particle_count:>10}  {error:<30}{other:<52}{r.steps:>7}{wall:>9}")
     return "\n".join(lines)
 
 
@@ -127,13 +103,13 @@ def main() -> int:
         results += study.results
         print(format_table(study), file=sys.stderr)
         orders += [{"case": name, **order} for order in study.orders]
-    rows = rows_of(results)
-    write_csv(rows, args.out / "validation_cases.csv")
+    columns, rows = result_rows(results)
+    write_rows(columns, rows, args.out / "validation_cases.csv")
     device = wp.get_device(args.device)
     record = {"device": device.alias, "device_name": device.name, "warp": wp.config.version,
               "grid": dataclasses.asdict(grid), "runs": rows, "orders": orders}
     (args.out / "validation_cases.json").write_text(json.dumps(record, indent=2, default=str) + "\n", encoding="utf-8")
-    table = format_rows(rows)
+    table = format_results(results)
     (args.out / "table.txt").write_text(table + "\n", encoding="utf-8")
     print(f"wrote {args.out}/validation_cases.csv, .json, table.txt and a study per case", file=sys.stderr)
     print(table)

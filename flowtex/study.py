@@ -411,11 +411,18 @@ def _describe(settings: Settings) -> str:
 
 
 def _rows(study: StudyResult) -> tuple[list[str], list[dict]]:
-    """The CSV's columns and rows: every setting, the error and each named error, wall time,
-    steps, whether on the front / the default / the reference, and every detail."""
-    entries = [(r, i in study.pareto, False) for i, r in enumerate(study.results)]
-    if study.reference is not None:
-        entries.append((study.reference, False, True))
+    """The CSV's columns and rows: every run of the study and, last, a scene study's reference."""
+    return result_rows(study.results, pareto=study.pareto, default=study.default, reference=study.reference)
+
+
+def result_rows(results: Sequence[CaseResult], *, pareto: Sequence[int] = (), default: Settings | None = None,
+                reference: CaseResult | None = None) -> tuple[list[str], list[dict]]:
+    """Columns and one row per run: every setting, the error and each named error, wall time,
+    steps, whether on the front (``pareto``: indices into ``results``) / the default / the
+    reference, and every detail; "" where a run has no number."""
+    entries = [(r, i in pareto, False) for i, r in enumerate(results)]
+    if reference is not None:
+        entries.append((reference, False, True))
     error_names = sorted({k for r, _, _ in entries for k in r.errors})
     detail_names = sorted({k for r, _, _ in entries for k in r.details})
     columns = (["case", "solver", "particle_count", "field_resolution", "time_step_factor", "error"]
@@ -429,7 +436,8 @@ def _rows(study: StudyResult) -> tuple[list[str], list[dict]]:
                "field_resolution": s.field_resolution if s.solver == "field" else "",
                "time_step_factor": s.time_step_factor, "error": _number(result.error),
                "wall_seconds": _number(result.wall_seconds), "steps": result.steps,
-               "pareto": int(on_front), "default": int(same_run(s, study.default)), "reference": int(is_reference)}
+               "pareto": int(on_front), "default": int(default is not None and same_run(s, default)),
+               "reference": int(is_reference)}
         row.update({f"error.{k}": _number(v) for k, v in result.errors.items()})
         row.update({f"details.{k}": v if isinstance(v, (int, float, str, bool)) or v is None
                     else json.dumps(v, default=str) for k, v in result.details.items()})
@@ -443,7 +451,11 @@ def _number(value: float) -> float | str:
 
 def write_csv(study: StudyResult, path: Path) -> Path:
     """One row per run (and one for a scene study's reference), written atomically."""
-    columns, rows = _rows(study)
+    return write_rows(*_rows(study), path)
+
+
+def write_rows(columns: list[str], rows: list[dict], path: Path) -> Path:
+    """``rows`` (from :func:`result_rows`) as a CSV file, written atomically."""
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=columns, restval="", lineterminator="\n")
     writer.writeheader()
