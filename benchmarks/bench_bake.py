@@ -26,11 +26,12 @@ BLENDER_SECONDS = {512: 4.8, 1024: 30.0}
 SPHERE_PARTICLES = {512: 800, 1024: 1200}
 
 
-def cli_bake(mesh: Path, out: Path, cache: Path, device: str) -> dict:
-    env = dict(os.environ, WARP_CACHE_PATH=str(cache))
+def cli_bake(mesh: Path, out: Path, device: str, cwd: Path | None = None, **env: str) -> dict:
+    """``flowtex bake MESH -q`` in a process of its own, started in ``cwd`` with ``env`` added to
+    its environment: the process's wall time, the report's phases, steps and particles."""
     start = time.perf_counter()
     subprocess.run([sys.executable, "-m", "flowtex.cli", "bake", str(mesh), "-o", str(out), "-q", "--device", device],
-                   check=True, env=env)
+                   check=True, env=dict(os.environ, **env), cwd=cwd)
     wall = time.perf_counter() - start
     report = json.loads((out / "report.json").read_text())
     return {"process_wall": wall, **report["timings_s"], "steps": report["steps"]["steps"],
@@ -67,8 +68,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         cache = tmp / "warp-cache"
-        rows["spot cold"] = cli_bake(spot, tmp / "cold", cache, args.device)
-        rows["spot warm"] = cli_bake(spot, tmp / "warm", cache, args.device)
+        rows["spot cold"] = cli_bake(spot, tmp / "cold", args.device, WARP_CACHE_PATH=str(cache))
+        rows["spot warm"] = cli_bake(spot, tmp / "warm", args.device, WARP_CACHE_PATH=str(cache))
         for resolution in (512, 1024):
             rows[f"sphere {resolution}"] = sphere_bake(resolution, args.device, tmp)
     if args.log:

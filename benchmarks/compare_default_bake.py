@@ -17,23 +17,18 @@ import json
 import os
 import platform
 import statistics
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
+from bench_bake import cli_bake
+
 
 def bake_with(tree: Path, mesh: Path, out: Path, device: str) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(tree.resolve()))
-    start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "flowtex.cli", "bake", str(mesh), "-o", str(out), "-q", "--device", device],
-                   check=True, env=env, cwd=out.parent)
-    process = time.perf_counter() - start
-    report = json.loads((out / "report.json").read_text())
-    timings = report["timings_s"]
-    return {"process": process, "bake()": timings["wall"], "simulate": timings.get("simulate", 0.0),
-            "bake thread": timings.get("bake", 0.0), "steps": report["steps"]["steps"]}
+    # started outside the repository, so that the tree on PYTHONPATH is the flowtex imported
+    run = cli_bake(mesh, out, device, cwd=out.parent, PYTHONPATH=str(tree.resolve()))
+    return {"process": run["process_wall"], "bake()": run["wall"], "simulate": run.get("simulate", 0.0),
+            "bake thread": run.get("bake", 0.0), "steps": run["steps"]}
 
 
 def main() -> None:
