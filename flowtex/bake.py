@@ -249,12 +249,16 @@ def bake(
             pipeline = FramePipeline(baker, writer, phases, threaded=device.is_cpu)
             key = checkpoint.fingerprint(mesh, scene, device.alias)
             first_frame = 1
-            if resume and (saved := checkpoint.load(out_dir, key)) is not None:
+            saved = checkpoint.load(out_dir, key) if resume else None
+            if saved is not None:
                 first_frame, simulation_arrays, baker_arrays = saved
                 simulation.restore(simulation_arrays)
                 baker.restore(baker_arrays)
                 pipeline.frames_done = first_frame - 1
                 report["resumed_at_frame"] = first_frame
+            elif resume and notes:
+                # a bake that finished, or stopped before its first checkpoint, leaves none
+                notes(f"{out_dir}: no checkpoint to resume from; baking from the first frame")
             last_checkpoint = time.perf_counter()
             for frame in range(first_frame, scene.frames + 1):
                 if frame > first_frame:

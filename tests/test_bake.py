@@ -311,3 +311,11 @@ def test_resume_refuses_a_checkpoint_of_other_settings(tmp_path, monkeypatch):
     monkeypatch.setattr(flowtex.checkpoint, "CHECKPOINT_FORMAT", flowtex.checkpoint.CHECKPOINT_FORMAT + 1)
     with pytest.raises(FlowtexError, match="an older flowtex"):
         bake(uv_sphere(), small_scene(frames=5), out_dir=tmp_path, device="cpu", resume=True)
+
+
+def test_resume_without_a_checkpoint_says_so_and_bakes_from_the_start(tmp_path):
+    bake(uv_sphere(), small_scene(frames=2), out_dir=tmp_path, device="cpu")
+    noted = []
+    result = bake(uv_sphere(), small_scene(frames=2), out_dir=tmp_path, device="cpu", resume=True, notes=noted.append)
+    assert noted == [f"{tmp_path}: no checkpoint to resume from; baking from the first frame"]
+    assert "resumed_at_frame" not in result.report and result.report["frames_written"] == 2
