@@ -7,6 +7,8 @@ start on, so the defaults are independent of the mesh's size and units.
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -337,6 +339,46 @@ def _tree(points: np.ndarray) -> cKDTree:
     return cKDTree(points, balanced_tree=False, compact_nodes=False)
 
 
+# below this many points one tree is quicker than cutting them into slabs
+SLAB_MIN_POINTS = 200_000
+
+
+def _threads() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def close_pairs(points: np.ndarray, distance: float, rank: np.ndarray, pool: ThreadPoolExecutor,
+                slabs: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Every pair of points at most ``distance`` apart, once each, as (earlier, later) index
+    arrays in the order ``rank``, in chunks: one per slab.
+
+    The pair search of millions of candidates is seeding's largest cost and runs on one core in
+    a single k-d tree, so the points are cut into ``slabs`` slabs along x (at quantiles), each
+    searched in a tree of its own on a thread of ``pool`` (SciPy and numpy's indexing release
+    the GIL). A slab's tree also holds the points within ``distance`` beyond its upper side, and
+    keeps the pairs whose lower point in x is its own: each pair is found in exactly one slab.
+    The pairs are those of one tree over all the points, in another order.
+    """
+    x = points[:, 0]
+    bounds = np.full(slabs + 1, np.inf)
+    bounds[0] = -np.inf
+    bounds[1:-1] = np.quantile(x, np.linspace(0.0, 1.0, slabs + 1)[1:-1])
+
+    def search(slab: int) -> tuple[np.ndarray, np.ndarray]:
+        low, high = bounds[slab], bounds[slab + 1]
+        core = np.flatnonzero((x > low) & (x <= high))
+        beyond = np.flatnonzero((x > high) & (x <= high + distance))
+        members = np.concatenate([core, beyond])
+        pairs = _tree(points[members]).query_pairs(distance, output_type="ndarray")
+        # query_pairs gives i < j: the pair is this slab's when i, the lower in x, is in the core
+        pairs = pairs[pairs[:, 0] < len(core)]
+        first, second = members[pairs[:, 0]], members[pairs[:, 1]]
+        swap = rank[first] > rank[second]
+        return np.where(swap, second, first), np.where(swap, first, second)
+
+    return list(pool.map(search, range(slabs)))
+
+
 class PoissonDisk:
     """Poisson-disk subsets of candidate points: no two accepted points, now or from earlier
     calls, closer than ``min_distance``."""
@@ -362,29 +404,40 @@ class PoissonDisk:
         previous = np.concatenate(self.accepted) if self.accepted else np.zeros((0, 3))
         eligible = np.ones(len(points), dtype=bool)
         if len(previous) and self.min_distance > 0.0:
-            eligible = _tree(previous).query(points, distance_upper_bound=self.min_distance)[0] == np.inf
+            eligible = _tree(previous).query(points, distance_upper_bound=self.min_distance, workers=-1)[0] == np.inf
         if self.min_distance <= 0.0:
             keep = np.flatnonzero(eligible)[:limit]
             if commit:
                 self.commit(points[keep])
             return keep
         rank = self.rng.permutation(len(points))
-        pairs = _tree(points).query_pairs(self.min_distance, output_type="ndarray")
-        # each pair as (earlier, later) in the random order, one contiguous array each
-        first, second = pairs[:, 0], pairs[:, 1]
-        swap = rank[first] > rank[second]
-        earlier, later = np.where(swap, second, first), np.where(swap, first, second)
-        del pairs, first, second, swap  # hundreds of MB at a million particles, not needed in the rounds
         taken = np.zeros(len(points), dtype=bool)
-        while eligible.any():
-            # pairs with a point already taken or ruled out never matter again
-            live = eligible[earlier] & eligible[later]
-            earlier, later = earlier[live], later[live]
-            chosen = eligible.copy()
-            chosen[later] = False
-            taken |= chosen
-            eligible &= ~chosen
-            eligible[later[chosen[earlier]]] = False
+        threads = _threads()
+        slabs = 1 if len(points) < SLAB_MIN_POINTS else 2 * threads
+        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="flowtex-seed") as pool:
+            chunks = close_pairs(points, self.min_distance, rank, pool, slabs)
+
+            def drop_dead(chunk):
+                # pairs with a point already taken or ruled out never matter again
+                earlier, later = chunk
+                live = eligible[earlier] & eligible[later]
+                return earlier[live], later[live]
+
+            def unchoose_later(chunk):
+                chosen[chunk[1]] = False
+
+            def rule_out_near_chosen(chunk):
+                earlier, later = chunk
+                eligible[later[chosen[earlier]]] = False
+
+            # the chunks' threads only ever write False into the shared masks, so their order does not matter
+            while eligible.any():
+                chunks = list(pool.map(drop_dead, chunks))
+                chosen = eligible.copy()
+                list(pool.map(unchoose_later, chunks))
+                taken |= chosen
+                eligible &= ~chosen
+                list(pool.map(rule_out_near_chosen, chunks))
         keep = np.flatnonzero(taken)[:limit]
         if commit:
             self.commit(points[keep])

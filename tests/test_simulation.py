@@ -3,12 +3,14 @@ runs only the passes its scene needs, respects obstacles, and is deterministic a
 
 import dataclasses
 import functools
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
 
 from flowtex.mesh_io import load_mesh
-from flowtex.particles import seed_particles, surface_points
+import flowtex.particles
+from flowtex.particles import close_pairs, seed_particles, surface_points
 from flowtex.primitives import plane, uv_sphere
 from flowtex.scene import Fluid, Obstacle, Rotation, Scene, Source
 from flowtex.simulation import Simulation
@@ -303,6 +305,35 @@ def test_same_seed_gives_the_same_state_and_another_seed_does_not(device):
     for name in first:
         np.testing.assert_array_equal(first[name], again[name], err_msg=name)
     assert np.abs(first["particle_x"] - other["particle_x"]).max() > 0.1
+
+
+def test_close_pairs_cut_into_slabs_are_the_pairs_of_one_tree():
+    rng = np.random.default_rng(5)
+    points = rng.random((4000, 3))
+    # points that share an x, on a slab's edge among them, and pairs spanning several slabs
+    points[:200, 0] = np.round(points[:200, 0], 1)
+    rank = rng.permutation(len(points))
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        def found(slabs):
+            chunks = close_pairs(points, 0.06, rank, pool, slabs)
+            earlier = np.concatenate([c[0] for c in chunks])
+            later = np.concatenate([c[1] for c in chunks])
+            assert np.all(rank[earlier] < rank[later])
+            return sorted(zip(earlier.tolist(), later.tolist()))
+
+        one_tree = found(1)
+        assert len(one_tree) > 5000
+        assert found(7) == one_tree and found(64) == one_tree
+
+
+def test_seeding_through_slabs_places_the_same_particles(monkeypatch):
+    surface = Surface.from_mesh(uv_sphere(1.0), device="cpu")
+    scene = small_scene(particle_count=2000)
+    _, whole = seed_particles(surface, scene)
+    monkeypatch.setattr(flowtex.particles, "SLAB_MIN_POINTS", 0)
+    _, slabbed = seed_particles(surface, scene)
+    for name in ("particle_face", "particle_bary", "particle_x"):
+        np.testing.assert_array_equal(getattr(whole, name).numpy(), getattr(slabbed, name).numpy(), err_msg=name)
 
 
 def test_motion_on_a_sphere_modelled_in_millimetres_is_the_same_up_to_scale(device):
