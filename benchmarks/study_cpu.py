@@ -30,6 +30,7 @@ import warp as wp
 from tqdm import tqdm
 
 from flowtex.bake import bake
+from flowtex.cli import comma_list
 from flowtex.primitives import uv_sphere
 from flowtex.scene import load_scene
 from flowtex.study import SCENE_STUDY_MAPS, StudyGrid, format_table, run_study
@@ -55,9 +56,9 @@ def main() -> int:
     parser.add_argument("--device", default="cpu", help="Warp device (default cpu)")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "images" / "study", help="output folder")
     parser.add_argument("--quick", action="store_true", help="a smaller grid and 12 frames, for a look")
-    parser.add_argument("--particles", type=lambda text: tuple(int(v) for v in text.split(",")),
+    parser.add_argument("--particles", type=comma_list(int),
                         default=GRID.particle_counts, help="particle counts, comma-separated (not with --quick)")
-    parser.add_argument("--field-resolutions", type=lambda text: tuple(int(v) for v in text.split(",")),
+    parser.add_argument("--field-resolutions", type=comma_list(int),
                         default=GRID.field_resolutions, help="the field solver's resolutions (not with --quick)")
     args = parser.parse_args()
     wp.config.log_level = wp.LOG_WARNING

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import warp as wp
 
+from flowtex.cli import comma_list
 from flowtex.study import StudyGrid, format_table, result_rows, run_study, write_rows
 from flowtex.validation import CASES, Settings
 
@@ -80,11 +81,11 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=Path("validation_cases"), help="output folder")
     parser.add_argument("--quick", action="store_true",
                         help=f"{QUICK_PARTICLES} particles and {QUICK_FIELD_RESOLUTIONS} fields")
-    parser.add_argument("--cases", type=lambda text: tuple(text.split(",")), default=tuple(CASES),
+    parser.add_argument("--cases", type=comma_list(str), default=tuple(CASES),
                         help="the cases to run, comma-separated")
-    parser.add_argument("--particles", type=lambda text: tuple(int(v) for v in text.split(",")), default=PARTICLES,
+    parser.add_argument("--particles", type=comma_list(int), default=PARTICLES,
                         help="particle counts, comma-separated (--quick: 1000)")
-    parser.add_argument("--field-resolutions", type=lambda text: tuple(int(v) for v in text.split(",")),
+    parser.add_argument("--field-resolutions", type=comma_list(int),
                         default=FIELD_RESOLUTIONS, help="the field solver's resolutions (--quick: 256)")
     args = parser.parse_args()
     unknown = set(args.cases) - set(CASES)

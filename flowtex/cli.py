@@ -82,7 +82,7 @@ def _solver(text: str) -> str:
     return text
 
 
-def _comma_list(item):
+def comma_list(item):
     """An argparse type for a comma-separated list of ``item`` values, as a tuple."""
     def parse(text: str) -> tuple:
         return tuple(item(part.strip()) for part in text.split(","))
@@ -139,13 +139,13 @@ def build_parser() -> argparse.ArgumentParser:
                     "given, and writes study.csv and study.png (error against wall time, Pareto front marked).")
     study.add_argument("case", help="a validation case's name, or a mesh file to bake the scene on")
     study.add_argument("--scene", type=Path, help="scene file (TOML) for a mesh (default: the default scene)")
-    study.add_argument("--solvers", type=_comma_list(_solver), default=grid.solvers,
+    study.add_argument("--solvers", type=comma_list(_solver), default=grid.solvers,
                        help=f"solvers to run (default {_listed(grid.solvers)})")
-    study.add_argument("--particles", type=_comma_list(_positive_int), default=grid.particle_counts,
+    study.add_argument("--particles", type=comma_list(_positive_int), default=grid.particle_counts,
                        help=f"particle counts (default {_listed(grid.particle_counts)})")
-    study.add_argument("--field-resolutions", type=_comma_list(_positive_int), default=grid.field_resolutions,
+    study.add_argument("--field-resolutions", type=comma_list(_positive_int), default=grid.field_resolutions,
                        help=f"field map sizes of the field solver (default {_listed(grid.field_resolutions)})")
-    study.add_argument("--time-step-factors", type=_comma_list(_time_step_factor), default=grid.time_step_factors,
+    study.add_argument("--time-step-factors", type=comma_list(_time_step_factor), default=grid.time_step_factors,
                        help=f"fractions of the stable time step (default {_listed(grid.time_step_factors)})")
     study.add_argument("-n", "--frames", type=_positive_int, help="frames each bake of a mesh runs (default: the scene's)")
     study.add_argument("-r", "--resolution", type=_positive_int,
