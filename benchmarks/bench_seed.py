@@ -47,8 +47,8 @@ print(json.dumps({"seconds": seconds, "placed": particles.particle_count, "diges
 
 
 def seed_once(code: Path, count: int) -> dict:
-    # run in the code's folder: ``python -c`` puts the working folder first on the path
-    env = {**os.environ, "PYTHONPATH": str(code)}
+    # the code's folder first on the path, the caller's path after it (warp may live there, not in site-packages)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(code), os.environ.get("PYTHONPATH")]))}
     done = subprocess.run([sys.executable, "-c", SEED_ONE, str(count)], env=env, cwd=code, capture_output=True,
                           text=True, check=True)
     return json.loads(done.stdout.strip().splitlines()[-1])
