@@ -115,7 +115,7 @@ def main() -> None:
                 print(json.dumps(row), flush=True)
                 results["steps"].append(row)
     results["bakes"] = []
-    for resolution in (int(r) for r in args.resolutions.split(",")):
+    for resolution in (int(r) for r in args.resolutions.split(",") if r):
         row = bake_timings(meshes[0][1], 227000, resolution, args.device, args.repeats)
         print(json.dumps(row), flush=True)
         results["bakes"].append(row)
