@@ -5,7 +5,9 @@ memory in the order they were seeded (or at random), every one of those reads is
 memory; sorted by cell, the neighbours of the threads of one warp lie in the same few cache
 lines. Each step the particles' cells are folded into a table of slots (as in Warp's HashGrid),
 the particles sorted by slot (a radix sort), and the quantities the sums read are gathered into sorted copies.
-A particle's neighbours within ``cell`` are then the particles of the 27 slots around its own.
+A particle's neighbours within ``cell`` are then the particles of the 27 cells around its own. The
+table never folds the z axis, so the three cells along z of each of the nine rows around a cell are
+three consecutive slots whose particles lie together: the sums read nine ranges, not 27.
 """
 
 from __future__ import annotations
@@ -18,9 +20,11 @@ from flowtex.surface import Surface
 
 
 @wp.func
-def cell_of_point(x: wp.vec3, lower: wp.vec3, inv_cell: float):
+def cell_of_point(x: wp.vec3, lower: wp.vec3, inv_cell: float, dims: wp.vec3i):
+    """The cell of a point; along z kept one cell inside the table's ends, so the cells beside it
+    never wrap around (a point that strays beyond the box shares the end cell with its neighbours)."""
     c = (x - lower) * inv_cell
-    return wp.vec3i(int(wp.floor(c[0])), int(wp.floor(c[1])), int(wp.floor(c[2])))
+    return wp.vec3i(int(wp.floor(c[0])), int(wp.floor(c[1])), wp.clamp(int(wp.floor(c[2])), 1, dims[2] - 2))
 
 
 @wp.func
@@ -43,7 +47,7 @@ def eval_cell_slots(
     sorted_particle: wp.array(dtype=wp.int32),
 ):
     i = wp.tid()
-    slot_keys[i] = cell_slot(cell_of_point(particle_x[i], lower, inv_cell), dims)
+    slot_keys[i] = cell_slot(cell_of_point(particle_x[i], lower, inv_cell, dims), dims)
     sorted_particle[i] = i
 
 
@@ -117,21 +121,35 @@ SLOTS_PER_PARTICLE = 8
 
 
 def table_dims(bounds, cell: float, particle_count: int) -> list[int]:
-    """Slots per axis: one per cell across the bounding box and one more each side, scaled down
-    evenly when that would pass SLOTS_PER_PARTICLE per particle; at least 3 (no two of a cell's
-    27 neighbours then share a slot)."""
+    """Slots per axis: one per cell across the bounding box and one more each side. x and y are
+    scaled down evenly when the table would pass SLOTS_PER_PARTICLE per particle, to at least 3
+    (no two of a cell's 27 neighbours then share a slot); z never is, so a row of three cells
+    along z is three consecutive slots."""
     lower, upper = (np.asarray(b, dtype=np.float64) for b in bounds)
-    dims = np.ceil((upper - lower) / cell) + 2.0
+    dims = np.floor((upper - lower) / cell) + 3.0
     budget = max(27.0, SLOTS_PER_PARTICLE * particle_count)
     if np.prod(dims) > budget:
-        dims = dims * (budget / np.prod(dims)) ** (1.0 / 3.0)
+        dims[:2] *= np.sqrt(budget / np.prod(dims))
     return [int(max(3, d)) for d in np.floor(dims)]
 
 
 @wp.func
-def slot_around(cells: SortedCellsArrays, cell: wp.vec3i, offset: int):
-    """Slot of the ``offset``-th (0 to 26) of the 27 cells around and including ``cell``."""
-    return cell_slot(cell + wp.vec3i(offset // 9 - 1, (offset // 3) % 3 - 1, offset % 3 - 1), cells.dims)
+def row_span(cells: SortedCellsArrays, cell: wp.vec3i, row: int):
+    """The sorted particles of the ``row``-th (0 to 8) row of three cells along z around and
+    including ``cell``, as one range [start, end): the row's slots are consecutive, so their
+    particles lie together, from the first non-empty slot's start to the last one's end."""
+    first = cell_slot(cell + wp.vec3i(row // 3 - 1, row % 3 - 1, -1), cells.dims)
+    start = cells.slot_start[first + 2]
+    if cells.slot_end[first + 1] > cells.slot_start[first + 1]:
+        start = cells.slot_start[first + 1]
+    if cells.slot_end[first] > cells.slot_start[first]:
+        start = cells.slot_start[first]
+    end = cells.slot_end[first]
+    if cells.slot_end[first + 1] > cells.slot_start[first + 1]:
+        end = cells.slot_end[first + 1]
+    if cells.slot_end[first + 2] > cells.slot_start[first + 2]:
+        end = cells.slot_end[first + 2]
+    return wp.vec2i(start, end)
 
 
 class SortedCells:
@@ -153,7 +171,8 @@ class SortedCells:
         arrays.slot_start = wp.zeros(slots, dtype=wp.int32, device=device)
         arrays.slot_end = wp.zeros(slots, dtype=wp.int32, device=device)
         arrays.dims = wp.vec3i(*dims)
-        arrays.lower = wp.vec3(*surface.bounds[0])
+        # one cell below the box, so a point's z cell is at least 1 and the cell below it has a slot
+        arrays.lower = wp.vec3(*(np.asarray(surface.bounds[0]) - cell))
         arrays.inv_cell = 1.0 / cell
         arrays.sorted_particle = self.sorted_particle_scratch[:particle_count]
         arrays.x = wp.zeros(particle_count, dtype=wp.vec3, device=device)

@@ -12,7 +12,7 @@ import numpy as np
 import warp as wp
 
 from flowtex.particles import ParticleModel
-from flowtex.solvers.cells import SortedCells, SortedCellsArrays, cell_of_point, slot_around
+from flowtex.solvers.cells import SortedCells, SortedCellsArrays, cell_of_point, row_span
 from flowtex.solvers.integrate import integrate_particles
 from flowtex.sph import (
     grad_w_spiky,
@@ -24,6 +24,10 @@ from flowtex.sph import (
 )
 from flowtex.state import Control, State
 from flowtex.surface import Surface
+
+# The sums' nine rows stay a loop: Warp would unroll them, nine copies of the pair terms, which
+# made the 1M step 17% slower on an H100 (docs/PERFORMANCE.md, "Rows of three cells").
+wp.set_module_options({"max_unroll": 1})
 
 # Neighbours count when their faces' normals are within about 120 degrees: a cube's edge joins
 # fluid on both faces, while the two sides of a thin wall (normals opposed) stay apart.
@@ -224,16 +228,16 @@ def eval_density_sorted(
     particle_rho: wp.array(dtype=float),
 ):
     """:func:`eval_density` over the particles in cell order, neighbours read from the 27 cells
-    around each (cells one smoothing length wide)."""
+    around each (cells one smoothing length wide), nine rows of three."""
     k = wp.tid()
     x = cells.x[k]
     n = cells.normal[k]
     fluid = cells.fluid[k]
     rho = fluid_mass[fluid] * w_poly6(0.0, h, poly6)
-    cell = cell_of_point(x, cells.lower, cells.inv_cell)
-    for offset in range(27):
-        slot = slot_around(cells, cell, offset)
-        for j in range(cells.slot_start[slot], cells.slot_end[slot]):
+    cell = cell_of_point(x, cells.lower, cells.inv_cell, cells.dims)
+    for row in range(9):
+        span = row_span(cells, cell, row)
+        for j in range(span[0], span[1]):
             # most candidates of the 27 cells lie beyond h: their normals are never read
             # (nested: a kernel's "and" reads both sides)
             r = wp.length(x - cells.x[j])
@@ -275,10 +279,10 @@ def eval_forces_sorted(
     nu = fluid_viscosity[fluid]
     pressure_accel = wp.vec3(0.0)
     viscous_accel = wp.vec3(0.0)
-    cell = cell_of_point(x, cells.lower, cells.inv_cell)
-    for offset in range(27):
-        slot = slot_around(cells, cell, offset)
-        for j in range(cells.slot_start[slot], cells.slot_end[slot]):
+    cell = cell_of_point(x, cells.lower, cells.inv_cell, cells.dims)
+    for row in range(9):
+        span = row_span(cells, cell, row)
+        for j in range(span[0], span[1]):
             x_ij = x - cells.x[j]
             if wp.dot(x_ij, x_ij) >= h * h or j == k:
                 continue
