@@ -25,7 +25,6 @@ import itertools
 import json
 import os
 import platform
-import statistics
 import time
 from pathlib import Path
 
@@ -33,18 +32,6 @@ import numpy as np
 import warp as wp
 
 MAPS = ("color", "stain", "wetness", "mask", "flow", "composite")
-
-
-def median_ms(run, repeats: int) -> float:
-    """Median wall time of ``run()`` [ms] over ``repeats`` calls, device synchronised around each."""
-    times = []
-    for _ in range(repeats):
-        wp.synchronize()
-        start = time.perf_counter()
-        run()
-        wp.synchronize()
-        times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times)
 
 
 def moving_states(surface, particles, state, trail: float, fps: float):
@@ -65,6 +52,7 @@ def moving_states(surface, particles, state, trail: float, fps: float):
 
 def frame_timings(resolution: int, particle_count: int, device, repeats: int, trail: float) -> dict:
     from flowtex.baker import Baker
+    from flowtex.benchmark import median_ms
     from flowtex.particles import seed_particles
     from flowtex.primitives import uv_sphere
     from flowtex.scene import Fluid, Scene, Source
@@ -88,15 +76,15 @@ def frame_timings(resolution: int, particle_count: int, device, repeats: int, tr
     result = {
         "resolution": resolution, "particles": particles.particle_count, "texels_covered": baker.texel_count,
         "image_bytes": baker.image_bytes, "trail_h": trail,
-        "gather_ms": median_ms(lambda: baker.gather(next(states)), repeats),
-        "compose_ms": median_ms(baker.compose, repeats),
-        "frame_ms": median_ms(lambda: (baker.gather(next(states)), baker.compose()), repeats),
-        "copy_ms": median_ms(buffer.numpy, repeats),
-        "bake_ms": median_ms(lambda: baker.bake(next(states)), repeats),
+        "gather_ms": median_ms(lambda: baker.gather(next(states)), repeats, 1),
+        "compose_ms": median_ms(baker.compose, repeats, 1),
+        "frame_ms": median_ms(lambda: (baker.gather(next(states)), baker.compose()), repeats, 1),
+        "copy_ms": median_ms(buffer.numpy, repeats, 1),
+        "bake_ms": median_ms(lambda: baker.bake(next(states)), repeats, 1),
     }
     if device.is_cuda:
         pinned = wp.empty(baker.image_bytes, dtype=wp.uint8, device="cpu", pinned=True)
-        result["copy_pinned_ms"] = median_ms(lambda: wp.copy(pinned, buffer), repeats)
+        result["copy_pinned_ms"] = median_ms(lambda: wp.copy(pinned, buffer), repeats, 1)
     return result
 
 

@@ -1,4 +1,5 @@
-"""The ``flowtex`` command: a thin wrapper over :func:`flowtex.bake` and :func:`flowtex.study.run_study`."""
+"""The ``flowtex`` command: a thin wrapper over :func:`flowtex.bake`, :func:`flowtex.study.run_study` and
+:func:`flowtex.benchmark.run_bench`."""
 
 from __future__ import annotations
 
@@ -154,6 +155,22 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present, else cpu)")
     study.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     study.add_argument("--debug", action="store_true", help="show tracebacks")
+
+    bench = commands.add_parser(
+        "bench", help="time the simulation step and one frame's bake on a mesh",
+        description="Times the full step of each solver (the median of many blocks of steps after a warm-up "
+                    "frame, the device synchronised) and the bake of one frame, and prints tables. Left out, "
+                    "the solver, particle count and texture size are the scene's: the bake 'flowtex bake' runs.")
+    bench.add_argument("mesh", type=Path, help="OBJ, PLY, OFF, STL, GLB or GLTF file")
+    bench.add_argument("--scene", type=Path, help="scene file (TOML) (default: the default scene)")
+    bench.add_argument("--solvers", type=comma_list(_solver), help="solvers to time, e.g. neighbor,field")
+    bench.add_argument("-p", "--particles", type=comma_list(_positive_int), help="particle counts, e.g. 31000,227000")
+    bench.add_argument("-r", "--resolutions", type=comma_list(_positive_int), help="texture sizes, e.g. 1024,2048")
+    bench.add_argument("--repeats", type=_positive_int, default=15, help="timed blocks per case (default 15)")
+    bench.add_argument("--json", type=Path, help="also write the timings as JSON here")
+    bench.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present, else cpu)")
+    bench.add_argument("-q", "--quiet", action="store_true", help="print nothing but the tables and errors")
+    bench.add_argument("--debug", action="store_true", help="show tracebacks")
     return parser
 
 
@@ -306,6 +323,42 @@ def run_study_command(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_bench_command(args: argparse.Namespace) -> int:
+    _quiet_warp(args.debug, args.quiet)
+    import json
+
+    from flowtex.benchmark import format_table, run_bench
+    from flowtex.images import write_atomically
+    from flowtex.mesh_io import load_mesh
+
+    mesh = load_mesh(args.mesh)
+    scene = load_scene(args.scene) if args.scene else Scene()
+    bar = None
+
+    def progress(done: int, total: int) -> None:
+        nonlocal bar
+        if args.quiet:
+            return
+        if bar is None:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, unit="case", desc="bench", file=sys.stderr, dynamic_ncols=True)
+        bar.update(done - bar.n)
+
+    try:
+        result = run_bench(mesh, scene, solvers=args.solvers, particle_counts=args.particles,
+                           resolutions=args.resolutions, device=args.device, repeats=args.repeats, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    print(format_table(result))
+    if args.json:
+        write_atomically(args.json, lambda path: Path(path).write_text(json.dumps(result.as_dict(), indent=2)))
+        if not args.quiet:
+            print(f"wrote {args.json}", file=sys.stderr)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -316,6 +369,8 @@ def main(argv: list[str] | None = None) -> int:
             return run_preview(args)
         if args.command == "study":
             return run_study_command(args)
+        if args.command == "bench":
+            return run_bench_command(args)
     except FlowtexError as error:
         if args.debug:
             traceback.print_exc()
