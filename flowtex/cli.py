@@ -213,39 +213,51 @@ def _quiet_warp(debug: bool, quiet: bool = False) -> None:
             os.close(saved)
 
 
+class _ProgressBar:
+    """A progress callback that draws a tqdm bar on stderr, made at its first call: after the notes
+    about the input and once the input is checked, so those print on lines of their own and a bad
+    input prints its one line and no bar."""
+
+    def __init__(self, unit: str, desc: str, quiet: bool):
+        self.unit, self.desc, self.quiet = unit, desc, quiet
+        self.bar = None
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.quiet:
+            return
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, unit=self.unit, desc=self.desc, file=sys.stderr, dynamic_ncols=True)
+        self.bar.update(done - self.bar.n)
+
+    def say(self, text: str) -> None:
+        """Prints a line on stderr, above the bar when there is one."""
+        if self.quiet:
+            return
+        if self.bar is None:
+            print(text, file=sys.stderr)
+        else:
+            self.bar.write(text, file=sys.stderr)  # clears the bar, prints the line, draws the bar again
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
 def run_bake(args: argparse.Namespace) -> int:
     _quiet_warp(args.debug, args.quiet)
     from flowtex.bake import bake
 
     scene = scene_from_args(args)
     out = args.out if args.out is not None else Path(f"{args.mesh.stem}_flowtex")
-    bar = None
-
-    def say(text: str) -> None:
-        if args.quiet:
-            return
-        if bar is None:
-            print(text, file=sys.stderr)
-        else:
-            bar.write(text, file=sys.stderr)  # clears the bar, prints the line, draws the bar again
-
-    def progress(done: int, total: int) -> None:
-        nonlocal bar
-        if args.quiet:
-            return
-        if bar is None:
-            from tqdm import tqdm
-
-            # made at the first frame, after the notes about the input, so they print on lines of their own
-            bar = tqdm(total=total, unit="frame", desc="baking", file=sys.stderr, dynamic_ncols=True)
-        bar.update(done - bar.n)
-
+    progress = _ProgressBar("frame", "baking", args.quiet)
+    say = progress.say
     try:
         result = bake(args.mesh, scene, out_dir=out, device=args.device, progress=progress,
                       notes=lambda note: say(f"note: {note}"), resume=args.resume)
     finally:
-        if bar is not None:
-            bar.close()
+        progress.close()
     report = result.report
     errors = report["errors"]
     say(f"wrote {len(result.files)} images ({', '.join(scene.maps)}) x {report['frames_written']} frames "
@@ -297,26 +309,13 @@ def run_study_command(args: argparse.Namespace) -> int:
             if value is not None:
                 setattr(scene, key, value)
     out = args.out if args.out is not None else Path(f"{Path(args.case).stem}_study")
-    bar = None
-
-    def progress(done: int, total: int) -> None:
-        nonlocal bar
-        if args.quiet:
-            return
-        if bar is None:
-            # made once the input is checked, so a bad input prints its one line and no bar
-            from tqdm import tqdm
-
-            bar = tqdm(total=total, unit="run", desc="study", file=sys.stderr, dynamic_ncols=True)
-        bar.update(done - bar.n)
-
+    progress = _ProgressBar("run", "study", args.quiet)
     try:
         study = run_study(args.case, grid, scene=scene,
                           name=f"{Path(args.case).stem}:{args.scene.stem if args.scene else 'scene'}" if scene else None,
                           out_dir=out, device=args.device, progress=progress)
     finally:
-        if bar is not None:
-            bar.close()
+        progress.close()
     if not args.quiet:
         print(format_table(study))
         print(f"wrote {study.csv_path} and {study.plot_path}", file=sys.stderr)
@@ -333,29 +332,16 @@ def run_bench_command(args: argparse.Namespace) -> int:
 
     mesh = load_mesh(args.mesh)
     scene = load_scene(args.scene) if args.scene else Scene()
-    bar = None
-
-    def progress(done: int, total: int) -> None:
-        nonlocal bar
-        if args.quiet:
-            return
-        if bar is None:
-            from tqdm import tqdm
-
-            bar = tqdm(total=total, unit="case", desc="bench", file=sys.stderr, dynamic_ncols=True)
-        bar.update(done - bar.n)
-
+    progress = _ProgressBar("case", "bench", args.quiet)
     try:
         result = run_bench(mesh, scene, solvers=args.solvers, particle_counts=args.particles,
                            resolutions=args.resolutions, device=args.device, repeats=args.repeats, progress=progress)
     finally:
-        if bar is not None:
-            bar.close()
+        progress.close()
     print(format_table(result))
     if args.json:
         write_atomically(args.json, lambda path: Path(path).write_text(json.dumps(result.as_dict(), indent=2)))
-        if not args.quiet:
-            print(f"wrote {args.json}", file=sys.stderr)
+        progress.say(f"wrote {args.json}")
     return 0
 
 
