@@ -139,16 +139,22 @@ def row_span(cells: SortedCellsArrays, cell: wp.vec3i, row: int):
     including ``cell``, as one range [start, end): the row's slots are consecutive, so their
     particles lie together, from the first non-empty slot's start to the last one's end."""
     first = cell_slot(cell + wp.vec3i(row // 3 - 1, row % 3 - 1, -1), cells.dims)
-    start = cells.slot_start[first + 2]
-    if cells.slot_end[first + 1] > cells.slot_start[first + 1]:
-        start = cells.slot_start[first + 1]
-    if cells.slot_end[first] > cells.slot_start[first]:
-        start = cells.slot_start[first]
-    end = cells.slot_end[first]
-    if cells.slot_end[first + 1] > cells.slot_start[first + 1]:
-        end = cells.slot_end[first + 1]
-    if cells.slot_end[first + 2] > cells.slot_start[first + 2]:
-        end = cells.slot_end[first + 2]
+    start_0 = cells.slot_start[first]
+    end_0 = cells.slot_end[first]
+    start_1 = cells.slot_start[first + 1]
+    end_1 = cells.slot_end[first + 1]
+    start_2 = cells.slot_start[first + 2]
+    end_2 = cells.slot_end[first + 2]
+    # empty slots read [0, 0): an all-empty row gives [0, 0) too
+    start = start_2
+    end = end_0
+    if end_1 > start_1:
+        start = start_1
+        end = end_1
+    if end_0 > start_0:
+        start = start_0
+    if end_2 > start_2:
+        end = end_2
     return wp.vec2i(start, end)
 
 
