@@ -410,11 +410,6 @@ def _describe(settings: Settings) -> str:
     return text
 
 
-def _rows(study: StudyResult) -> tuple[list[str], list[dict]]:
-    """The CSV's columns and rows: every run of the study and, last, a scene study's reference."""
-    return result_rows(study.results, pareto=study.pareto, default=study.default, reference=study.reference)
-
-
 def result_rows(results: Sequence[CaseResult], *, pareto: Sequence[int] = (), default: Settings | None = None,
                 reference: CaseResult | None = None) -> tuple[list[str], list[dict]]:
     """Columns and one row per run: every setting, the error and each named error, wall time,
@@ -451,7 +446,8 @@ def _number(value: float) -> float | str:
 
 def write_csv(study: StudyResult, path: Path) -> Path:
     """One row per run (and one for a scene study's reference), written atomically."""
-    return write_rows(*_rows(study), path)
+    columns, rows = result_rows(study.results, pareto=study.pareto, default=study.default, reference=study.reference)
+    return write_rows(columns, rows, path)
 
 
 def write_rows(columns: list[str], rows: list[dict], path: Path) -> Path:
