@@ -16,7 +16,7 @@ from flowtex.errors import FlowtexError
 from flowtex.obstacles import Obstacles
 from flowtex.particles import ParticleModel
 from flowtex.scene import Rotation, Scene
-from flowtex.solvers.base import Solver
+from flowtex.solvers.base import Solver, SurfaceForce
 from flowtex.solvers.neighbor import SolverNeighbor
 from flowtex.state import Control, State
 from flowtex.surface import Surface
@@ -332,13 +332,19 @@ class Simulation:
         s.lost_particles = max(s.lost_particles, int((~on_surface).sum()))
 
 
+def _surface_forces(surface: Surface, particles: ParticleModel, scene: Scene) -> list[SurfaceForce]:
+    """The forces beyond pressure and viscosity that the scene uses; each builds itself or is None."""
+    return []
+
+
 def _make_solver(surface: Surface, particles: ParticleModel, scene: Scene, obstacles: Obstacles | None) -> Solver:
+    forces = _surface_forces(surface, particles, scene)
     if scene.solver == "field":
         from flowtex.solvers.field import SolverField
 
-        return SolverField(surface, particles, resolution=scene.field_resolution)
+        return SolverField(surface, particles, resolution=scene.field_resolution, surface_forces=forces)
     walls = None if scene.wall == "none" else Walls.build(surface, particles, scene.obstacles, obstacles, scene.wall)
-    return SolverNeighbor(surface, particles, walls=walls)
+    return SolverNeighbor(surface, particles, walls=walls, surface_forces=forces)
 
 
 def _too_many_substeps(frame: int, substeps: int, cap: int, limit: str) -> str:

@@ -16,6 +16,23 @@ import warp as wp
 from flowtex.state import Control, State
 
 
+class SurfaceForce(Protocol):
+    """A force of its own (tension, adhesion, ...) that a solver adds after its pressure and viscosity.
+
+    Attributes:
+        name: The pass's name in the solver's ``passes`` (it runs just before "integrate").
+    """
+
+    name: str
+
+    def add(self, solver: Solver, state: State, particle_accel: wp.array, control: Control) -> None:
+        """Adds this force's acceleration of every particle of ``state`` to ``particle_accel``
+        [simulation units / s^2, in the particle's tangent plane]. ``solver`` has evaluated the
+        density of ``state`` (``state.particle_rho``) and its own forces; its neighbour lists or
+        sorted cells are current. Launches only, so the step stays capturable."""
+        ...
+
+
 class Solver(Protocol):
     """A surface SPH solver over one static surface and one set of particles.
 
@@ -25,12 +42,14 @@ class Solver(Protocol):
         particle_accel: The non-gravity acceleration of each particle in the last step, shape
             (N,), wp.vec3 [simulation units / s^2], in the particle's tangent plane: the time step
             planner reads its largest magnitude.
+        surface_forces: The :class:`SurfaceForce` passes the scene uses, in order (none: no pass).
         viscous_rate: Shape (1,), float [1/s]: the largest sum of one particle's laminar viscous
             pair weights in the last step (0 before any, and for inviscid fluids); the planner
             keeps dt times it at most CFL_VISCOUS_RATE (flowtex.simulation).
     """
 
     passes: list[str]
+    surface_forces: list[SurfaceForce]
     particle_accel: wp.array
     viscous_rate: wp.array
 

@@ -934,7 +934,7 @@ class SolverField:
     def __init__(self, surface: Surface, particles: ParticleModel, *, resolution: int | str = "auto",
                  distance: str = "surface", parameterisation: str = "auto", fold_seams: bool = True,
                  check_interval: int = CHECK_INTERVAL, check_sample: int = CHECK_SAMPLE,
-                 artificial_viscosity: float = ARTIFICIAL_VISCOSITY):
+                 artificial_viscosity: float = ARTIFICIAL_VISCOSITY, surface_forces=()):
         if resolution != "auto" and not FIELD_RESOLUTION.low <= resolution <= FIELD_RESOLUTION.high:
             raise ValueError(f"field resolution must be \"auto\" or {FIELD_RESOLUTION.range} texels, got {resolution}")
         if distance not in ("metric", "surface"):
@@ -1008,6 +1008,8 @@ class SolverField:
         self.passes += ["splat_density", "gather_density", "splat_pressure", "gather_pressure"]
         if self.viscous:
             self.passes += ["splat_viscosity", "gather_viscosity"]
+        self.surface_forces = list(surface_forces)
+        self.passes += [force.name for force in self.surface_forces]
         self.passes.append("integrate")
 
         self.check_interval = check_interval
@@ -1048,6 +1050,8 @@ class SolverField:
         if self.viscous:
             self.splat_viscosity(state_in)
             self.gather_viscosity(state_in)
+        for force in self.surface_forces:
+            force.add(self, state_in, self.particle_accel, control)
         integrate_particles(self.surface, self.particles, state_in, state_out, self.particle_accel, control)
         if capturing:
             return

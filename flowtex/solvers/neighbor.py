@@ -347,10 +347,12 @@ class SolverNeighbor:
         search: "lists" or "cells"; by default cells on a GPU, lists on the CPU.
         walls: The wall samples behind open borders and obstacles (:class:`flowtex.walls.Walls`),
             or None when the scene has neither.
+        surface_forces: Further forces (:class:`~flowtex.solvers.base.SurfaceForce`), each its own
+            pass after the walls'.
     """
 
     def __init__(self, surface: Surface, particles: ParticleModel, *, artificial_viscosity: float = ARTIFICIAL_VISCOSITY,
-                 max_neighbors: int = 48, search: str | None = None, walls=None):
+                 max_neighbors: int = 48, search: str | None = None, walls=None, surface_forces=()):
         self.surface = surface
         self.particles = particles
         self.artificial_viscosity = artificial_viscosity
@@ -399,6 +401,9 @@ class SolverNeighbor:
         if walls is not None:
             self.passes.insert(self.passes.index("density") + 1, "wall_density")
             self.passes.insert(self.passes.index("integrate"), "wall_forces")
+        self.surface_forces = list(surface_forces)
+        for force in self.surface_forces:
+            self.passes.insert(self.passes.index("integrate"), force.name)
 
     def step(self, state_in: State, state_out: State, control: Control) -> None:
         """Advances ``state_in`` by ``control.dt`` seconds into ``state_out``."""
@@ -418,6 +423,8 @@ class SolverNeighbor:
             if self.particles.has_viscosity:
                 self.eval_viscosity_force(state_in)
             self.add_wall_forces(state_in, self.sum_order, state_in.particle_rho, self.particle_kappa)
+        for force in self.surface_forces:
+            force.add(self, state_in, self.particle_accel, control)
         integrate_particles(self.surface, self.particles, state_in, state_out, self.particle_accel, control)
 
     def replayed(self, steps: int, state: State) -> bool:
