@@ -13,7 +13,8 @@ from flowtex.images import write_atomically
 from flowtex.particles import requested_counts
 
 # solver diagnostics that are error indicators rather than step statistics
-SOLVER_ERROR_KEYS = ("neighbor_overflow", "field_vs_pairwise_error", "field_vs_pairwise_force_error")
+SOLVER_ERROR_KEYS = ("neighbor_overflow", "field_vs_pairwise_error", "field_vs_pairwise_force_error",
+                     "field_kernel_texels")
 
 
 def flowtex_version() -> str:
@@ -59,7 +60,8 @@ def describe(mesh, surface, particles, scene, simulation, baker) -> dict:
 
 
 def measurements(simulation, baker) -> dict:
-    """The report's step statistics, and every error indicator of the run in one place."""
+    """The report's step statistics, every error indicator of the run in one place, and the
+    warnings of the bounds the run broke (each also said on stderr when it broke)."""
     stats = simulation.stats
     steps = stats.as_dict()
     steps["dt_mean"] = simulation.time / stats.steps if stats.steps else None
@@ -71,13 +73,16 @@ def measurements(simulation, baker) -> dict:
         "cfl_max": stats.cfl_max,
         # measured on the baked maps, so it sees what the textures lose, not just particle counts
         "dye_conservation": baker.dye_conservation(),
+        # against what gravity and the start's compression can have given the fluid (flowtex.indicators)
+        **simulation.bounds.errors(),
     }
     if simulation.drips is not None:
         steps["drips"] = simulation.drips.counts(simulation.state)
     # each solver adds what it can say about itself (list builds, dropped neighbours, ...)
     for key, value in simulation.solver.diagnostics().items():
         (errors if key in SOLVER_ERROR_KEYS else steps)[key] = value
-    return {"steps": steps, "errors": errors}
+    warnings = [w for w in [steps.get("field_resolution_warning")] if w] + simulation.bounds.warnings()
+    return {"steps": steps, "errors": errors, "warnings": warnings}
 
 
 def write_report(out_dir: Path, report: dict) -> None:

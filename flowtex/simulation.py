@@ -13,6 +13,7 @@ import warp as wp
 
 from flowtex.drips import Drips
 from flowtex.errors import FlowtexError
+from flowtex.indicators import MotionBounds
 from flowtex.obstacles import Obstacles
 from flowtex.particles import ParticleModel
 from flowtex.scene import Rotation, Scene
@@ -147,6 +148,8 @@ class Simulation:
         # a step of zero length evaluates the starting state's forces, which the first frame's
         # time step must respect (particles started on top of each other push hard)
         self.solver.step(self.state, self.next_state, self.control)
+        self.bounds = MotionBounds(particles, state.particle_x.numpy(), state.particle_rho.numpy(),
+                                   self.gravity_at(0.0))
         # on a GPU each step runs as a CUDA graph, one per direction between the two states
         self.capture = surface.device.is_cuda and wp.is_mempool_enabled(surface.device)
         self._graphs: dict[int, wp.Graph] = {}
@@ -167,6 +170,7 @@ class Simulation:
             arrays["drips.events"] = self.drips.events.numpy()
         arrays["time"] = np.array(self.time)
         arrays["stats"] = np.array(json.dumps(dataclasses.asdict(self.stats)))
+        arrays.update({f"bounds.{name}": value for name, value in self.bounds.checkpoint().items()})
         return arrays
 
     def restore(self, arrays: dict[str, np.ndarray]) -> None:
@@ -178,7 +182,15 @@ class Simulation:
             self.drips.events.assign(arrays["drips.events"])
         self.time = float(arrays["time"])
         self.stats = StepStatistics(**json.loads(str(arrays["stats"])))
+        self.bounds.restore({name[len("bounds."):]: value for name, value in arrays.items()
+                             if name.startswith("bounds.")})
         self._peaks = None
+
+    def gravity_at(self, time: float) -> np.ndarray:
+        """Gravity in the model's frame at ``time`` [simulation units/s^2]."""
+        if self.scene.rotation is None:
+            return self.gravity_world
+        return gravity_in_model(self.gravity_world, self.scene.rotation, time)
 
     def stable_dt(self) -> tuple[float, str]:
         """The largest stable step for the current state (times the scene's time_step_factor),
@@ -330,6 +342,8 @@ class Simulation:
         on_surface = (face >= 0) & (face < self.surface.stats.face_count) & np.all(bary >= -1e-5, axis=1) \
             & (np.abs(bary.sum(axis=1) - 1.0) < 1e-4)
         s.lost_particles = max(s.lost_particles, int((~on_surface).sum()))
+        self.bounds.record(frame, x, v, rho, self.gravity_at(self.time))
+        self.bounds.check_field_force(self.solver.diagnostics().get("field_vs_pairwise_force_error"))
 
 
 def _surface_forces(surface: Surface, particles: ParticleModel, scene: Scene) -> list[SurfaceForce]:

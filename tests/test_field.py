@@ -378,7 +378,7 @@ def test_bake_with_the_field_solver_loses_no_particles(device, tmp_path):
     assert report["errors"]["particles_lost"] == 0
     # "auto" gives kernels of 10 texels: density and forces within the sweep's 0.3% and 2%
     # (docs/FIELD_SOLVER.md, section 6; measured 0.0019 and 0.0054 here, at 448² and 11.3 texels)
-    assert report["steps"]["field_resolution_auto"] and report["steps"]["field_kernel_texels"] >= 10.0
+    assert report["steps"]["field_resolution_auto"] and report["errors"]["field_kernel_texels"] >= 10.0
     assert 0.0 <= report["errors"]["field_vs_pairwise_error"] < 0.005
     assert 0.0 <= report["errors"]["field_vs_pairwise_force_error"] < 0.02
     assert report["steps"]["field_resolution_warning"] is None
