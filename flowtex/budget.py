@@ -39,15 +39,41 @@ PARTICLE_MODEL_BYTES = 4 + 12 + 12
 MAX_NEIGHBORS = 48
 """Neighbour list capacity of SolverNeighbor (its ``max_neighbors`` default)."""
 
-NEIGHBOR_SOLVER_BYTES = 4 + 4 * MAX_NEIGHBORS + 12 + 4 + 12 + 16
-"""neighbor_count, neighbor_index (int32 each), particle_accel, particle_pressure, listed_x, and Warp's
-HashGrid: point ids and cell ids, doubled for its radix sort."""
+SOLVER_FORCE_BYTES = 12 + 4 + 4
+"""What both solvers keep per particle: particle_accel (wp.vec3), particle_pressure_term and
+particle_kappa (float32: the symmetric pressure's p/(kappa rho^2) and the gradient's moment)."""
+
+NEIGHBOR_LIST_BYTES = SOLVER_FORCE_BYTES + 4 + 4 * MAX_NEIGHBORS + 12
+"""SolverNeighbor's arrays per particle with lists (the CPU's search): the force arrays,
+neighbor_count and neighbor_index (int32), listed_x (wp.vec3). With cells sorted every step (a
+GPU's) it keeps fewer: the force arrays, sorted_rho and sorted_kappa, the sort's keys and order
+(twice the length, for the radix sort), the sorted x, v, normal and fluid, and a table of about
+SLOTS_PER_PARTICLE (8) slots' starts and ends: 20 + 8 + 16 + 40 + about 64 = about 150 bytes.
+``tests/test_budget.py`` sums the ``nbytes`` of the arrays the solver allocates, so these cannot
+drift from the code."""
+
+HASH_GRID_POINT_BYTES = 16
+"""Warp's HashGrid per point (its own buffers, no wp.arrays of the solver's): point ids and cell
+ids, doubled for its radix sort."""
+
+NEIGHBOR_SOLVER_BYTES = NEIGHBOR_LIST_BYTES + HASH_GRID_POINT_BYTES
+"""SolverNeighbor per particle, the larger of its two searches (lists)."""
+
+WALL_SOLVER_BYTES = 8 + 4 + 4
+"""What walls (``wall = "slip"`` or ``"no_slip"``) add per particle to SolverNeighbor: the moments'
+sums (wp.vec2), the viscous weights' sums (no-slip, viscous fluids) and the order of the fluid's sums
+(int32 each); the wall samples themselves grow with the borders' length, not the particle count."""
 
 HASH_GRID_BYTES = 2 * 4 * 128**3
 """Cell starts and ends of a hash grid at its largest (128 cells a side, surface.py)."""
 
-FIELD_SOLVER_BYTES = 12 + 4 + 16
-"""The field solver's per-particle scratch: acceleration, pressure and the UV position it splats from."""
+SPLAT_BYTES = 4 + 8 + 4
+"""One entry of the field solver's splat list: particle (int32), uv (wp.vec2), face (int32)."""
+
+FIELD_SOLVER_BYTES = SOLVER_FORCE_BYTES + (1 + 2) * SPLAT_BYTES
+"""SolverField per particle: the force arrays, and its splat list: one entry per particle and room
+for FOLDS_PER_PARTICLE (2) folds across seams each (none on a mesh without seams). The list grows
+when a step needs more folds."""
 
 HOST_PARTICLE_BYTES = 64
 """Host copies the simulation reads back each frame (speeds, densities, the on-surface check)."""
@@ -185,7 +211,8 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
         device_per_covered += device_bytes
         image_bytes += image * (fluids if name == "mask" else 1)
     if scene.solver == "neighbor":
-        solver_scratch = particles * NEIGHBOR_SOLVER_BYTES + HASH_GRID_BYTES
+        walls = WALL_SOLVER_BYTES if scene.wall != "none" else 0
+        solver_scratch = particles * (NEIGHBOR_SOLVER_BYTES + walls) + HASH_GRID_BYTES
     else:
         solver_scratch = particles * FIELD_SOLVER_BYTES
     lasting = {

@@ -1,0 +1,98 @@
+"""The memory budget's bytes per particle are the solvers' own: the arrays each solver allocates,
+summed, grow by exactly what flowtex/budget.py counts per particle."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from flowtex import budget
+from flowtex.particles import seed_particles
+from flowtex.primitives import plane, uv_sphere
+from flowtex.scene import Fluid, Scene
+from flowtex.solvers.cells import SortedCells
+from flowtex.solvers.field import SolverField
+from flowtex.solvers.neighbor import SolverNeighbor
+from flowtex.surface import Surface
+from flowtex.walls import Walls
+
+
+def _array_bytes(solver) -> int:
+    """nbytes of every distinct wp.array the solver holds: its attributes, the fields of its Warp
+    structs and of its sorted cells (views counted once). The surface's, the particles' and the
+    walls' samples are not the solver's, and do not grow with the particle count."""
+    arrays: dict[int, int] = {}
+
+    def collect(value):
+        if isinstance(value, wp.array):
+            # a view shares its base's memory: the largest array at each address counts
+            key = value.ptr if value.ptr else id(value)
+            arrays[key] = max(arrays.get(key, 0), value.size * wp.types.type_size_in_bytes(value.dtype))
+        elif hasattr(value, "_cls"):  # a Warp struct
+            for name in value._cls.__annotations__:
+                collect(getattr(value, name))
+        elif isinstance(value, SortedCells):
+            for item in vars(value).values():
+                collect(item)
+
+    for value in ([solver] if isinstance(solver, wp.array) else vars(solver).values()):
+        collect(value)
+    return sum(arrays.values())
+
+
+def _bytes_per_particle(make_solver, surface: Surface, scene: Scene, counts=(300, 600)) -> float:
+    """How the solver's arrays grow per particle, from two particle counts (above the field
+    solver's CHECK_SAMPLE, so its density check's sample is the same size in both)."""
+    sizes = []
+    for count in counts:
+        particles, _ = seed_particles(surface, Scene(**{**scene.__dict__, "particle_count": count}))
+        sizes.append((particles.particle_count, _array_bytes(make_solver(particles))))
+    (n1, b1), (n2, b2) = sizes
+    return (b2 - b1) / (n2 - n1)
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    return Surface.from_mesh(uv_sphere(), device="cpu")
+
+
+def test_neighbor_solver_lists_allocate_what_the_budget_counts(sphere):
+    scene = Scene(fluids=[Fluid(viscosity=0.001)])
+    per_particle = _bytes_per_particle(lambda p: SolverNeighbor(sphere, p, search="lists"), sphere, scene)
+    assert per_particle == budget.NEIGHBOR_LIST_BYTES
+    assert budget.NEIGHBOR_SOLVER_BYTES == budget.NEIGHBOR_LIST_BYTES + budget.HASH_GRID_POINT_BYTES
+
+
+def test_neighbor_solver_cells_allocate_no_more_than_the_lists(sphere):
+    scene = Scene(fluids=[Fluid(viscosity=0.001)])
+    solver = lambda p: SolverNeighbor(sphere, p, search="cells")
+    per_particle = _bytes_per_particle(solver, sphere, scene)
+    # the slot table: about SLOTS_PER_PARTICLE slots per particle, rounded per axis
+    table = _bytes_per_particle(lambda p: solver(p).sorted_cells.arrays.slot_start, sphere, scene) * 2
+    assert per_particle - table == pytest.approx(20 + 8 + 16 + 40)
+    assert per_particle <= budget.NEIGHBOR_SOLVER_BYTES
+
+
+def test_walls_add_what_the_budget_counts():
+    surface = Surface.from_mesh(plane(1.0, 8), device="cpu")
+    scene = Scene(fluids=[Fluid(viscosity=0.001)], wall="no_slip")
+
+    def solver(particles):
+        walls = Walls.build(surface, particles, scene.obstacles, None, scene.wall)
+        return SolverNeighbor(surface, particles, search="lists", walls=walls)
+
+    per_particle = _bytes_per_particle(solver, surface, scene)
+    assert per_particle == budget.NEIGHBOR_LIST_BYTES + budget.WALL_SOLVER_BYTES
+
+
+def test_field_solver_allocates_what_the_budget_counts(sphere):
+    # the UV sphere has a seam, so the splat list keeps room for folds; a fixed resolution keeps
+    # the fields (per texel, not per particle) the same at both counts
+    scene = Scene(fluids=[Fluid(viscosity=0.001)])
+    per_particle = _bytes_per_particle(lambda p: SolverField(sphere, p, resolution=128), sphere, scene)
+    assert per_particle == budget.FIELD_SOLVER_BYTES
+
+
+def test_estimate_counts_walls_only_when_the_scene_has_them():
+    plain = budget.estimate_bake_memory(Scene(particle_count=1000), 100)["solver_scratch"]
+    walled = budget.estimate_bake_memory(Scene(particle_count=1000, wall="slip"), 100)["solver_scratch"]
+    assert walled - plain == 1000 * budget.WALL_SOLVER_BYTES
