@@ -240,13 +240,15 @@ def field_resolution(scene: Scene, covered_fraction: float) -> int:
     """The field solver's resolution, an estimate for "auto": the smoothing length is two
     spacings, sqrt(coverage A / N) on a surface of area A, and with the surface's UV charts
     covering ``covered_fraction`` of the UV square a kernel spans about R h sqrt(covered / A)
-    texels; R follows for AUTO_KERNEL_TEXELS, capped as the solver caps it."""
+    texels; R follows for the texels the scene's forces need (``kernel_texels_needed``), capped
+    as the solver caps it."""
     if scene.field_resolution != "auto":
         return int(scene.field_resolution)
-    from flowtex.solvers.field_grid import AUTO_KERNEL_TEXELS, AUTO_RESOLUTION_MAX
+    from flowtex.solvers.field_grid import AUTO_RESOLUTION_MAX, kernel_texels_needed
 
+    texels = kernel_texels_needed(any(fluid.viscosity > 0.0 for fluid in scene.fluids))
     kernel_uv = 2.0 * math.sqrt(scene.coverage * max(covered_fraction, 1e-6) / int(scene.particle_count))
-    return int(min(math.ceil(AUTO_KERNEL_TEXELS / kernel_uv), AUTO_RESOLUTION_MAX))
+    return int(min(math.ceil(texels / kernel_uv), AUTO_RESOLUTION_MAX))
 
 
 def uv_covered_fraction(face_uvs: np.ndarray) -> float:

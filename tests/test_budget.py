@@ -11,6 +11,7 @@ from flowtex.primitives import plane, uv_sphere
 from flowtex.scene import Fluid, Scene
 from flowtex.solvers.cells import SortedCells
 from flowtex.solvers.field import SolverField
+from flowtex.solvers.field_grid import AUTO_KERNEL_TEXELS, AUTO_VISCOUS_KERNEL_TEXELS
 from flowtex.solvers.neighbor import SolverNeighbor
 from flowtex.surface import Surface
 from flowtex.walls import Walls
@@ -96,3 +97,11 @@ def test_estimate_counts_walls_only_when_the_scene_has_them():
     plain = budget.estimate_bake_memory(Scene(particle_count=1000), 100)["solver_scratch"]
     walled = budget.estimate_bake_memory(Scene(particle_count=1000, wall="slip"), 100)["solver_scratch"]
     assert walled - plain == 1000 * budget.WALL_SOLVER_BYTES
+
+
+def test_auto_field_resolution_estimate_grows_for_a_viscous_scene_as_the_solver_does():
+    # the kernel texels follow kernel_texels_needed: the estimate's side grows by their ratio
+    # (within the ceiling of a texel); both stay below AUTO_RESOLUTION_MAX here
+    inviscid = budget.field_resolution(Scene(solver="field", particle_count=3000), 0.5)
+    viscous = budget.field_resolution(Scene(solver="field", particle_count=3000, fluids=[Fluid(viscosity=0.001)]), 0.5)
+    assert viscous / inviscid == pytest.approx(AUTO_VISCOUS_KERNEL_TEXELS / AUTO_KERNEL_TEXELS, rel=0.01)

@@ -14,7 +14,7 @@ from flowtex.primitives import plane, uv_sphere
 from flowtex.scene import Fluid, Scene, Source
 from flowtex.scene_file import load_scene
 from flowtex.solvers.field import SolverField
-from flowtex.solvers.field_grid import AUTO_KERNEL_TEXELS, vertices_split_within_charts
+from flowtex.solvers.field_grid import AUTO_KERNEL_TEXELS, AUTO_VISCOUS_KERNEL_TEXELS, vertices_split_within_charts
 from flowtex.state import Control
 from flowtex.surface import Surface
 from flowtex.validation import field_seam_errors, field_sums, pairwise_sums, stirred_fluid, sum_errors
@@ -314,6 +314,24 @@ def test_auto_resolution_spans_the_kernel_over_its_texels_and_grows_with_the_par
         resolutions.append(solver.resolution)
     # h halves with four times the particles, so the resolution about doubles
     assert 1.7 < resolutions[1] / resolutions[0] < 2.3
+
+
+def test_auto_resolution_gives_a_viscous_fluid_the_kernels_its_laminar_viscosity_needs(capsys):
+    # the channel flow's velocity is within 1% of the analytic at 16 texels, not at the pressure's 10
+    # (docs/FIELD_SOLVER.md, section 6)
+    surface = Surface.from_mesh(uv_sphere(), device="cpu")
+    scene = Scene(particle_count=200, fluids=[Fluid(viscosity=0.001)])
+    particles, _ = seed_particles(surface, scene)
+    solver = SolverField(surface, particles, check_interval=0)
+    assert solver.resolution_warning is None and capsys.readouterr().err == ""
+    texels = AUTO_VISCOUS_KERNEL_TEXELS
+    assert texels <= solver.kernel_texels < texels * solver.resolution / (solver.resolution - 64)
+    # a resolution that suits the pressure alone warns a viscous scene
+    inviscid, _ = seed_particles(surface, Scene(particle_count=200))
+    pressure_only = SolverField(surface, inviscid, check_interval=0).resolution
+    assert pressure_only < solver.resolution
+    SolverField(surface, particles, resolution=pressure_only, check_interval=0)
+    assert f"fewer than the {texels:g} accurate forces need" in capsys.readouterr().err
 
 
 def test_explicit_resolution_below_the_threshold_runs_with_a_warning(capsys):

@@ -34,13 +34,13 @@ from flowtex.mesh_io import UV_TOLERANCE
 from flowtex.particles import ParticleModel
 from flowtex.scene import FIELD_RESOLUTION
 from flowtex.solvers.field_grid import (
-    AUTO_KERNEL_TEXELS,
     AUTO_RESOLUTION_MAX,
     FieldGrid,
     FieldGridArrays,
     SeamFoldArrays,
     SeamFolds,
     auto_resolution,
+    kernel_texels_needed,
     uv_stretch,
     vertices_split_within_charts,
 )
@@ -910,9 +910,10 @@ class SolverField:
         surface: The static surface.
         particles: Per-particle and per-fluid constants.
         resolution: Side of every field map [texels], or "auto" (:func:`auto_resolution`: the
-            median kernel spans AUTO_KERNEL_TEXELS texels). The cost of a splat grows with the
+            median kernel spans AUTO_KERNEL_TEXELS texels, AUTO_VISCOUS_KERNEL_TEXELS in a scene
+            with laminar viscosity: :func:`kernel_texels_needed`). The cost of a splat grows with the
             square of the kernel's radius in texels (``diagnostics()["field_kernel_texels"]``);
-            a resolution whose kernels span fewer than AUTO_KERNEL_TEXELS runs with a warning
+            a resolution whose kernels span fewer than that runs with a warning
             on stderr and in the diagnostics (below about three texels the fields do not resolve
             the force between close particles and the fluid clumps or runs away).
         distance: "surface": kernels take the 3D distance from the particle to the surface
@@ -958,7 +959,8 @@ class SolverField:
             face_uvs = unwrap_uvs(surface.host_points, surface.host_faces)
         else:
             face_uvs = surface.host_face_uvs
-        self.auto_resolution = auto_resolution(surface, face_uvs, h)
+        self.kernel_texels_needed = kernel_texels_needed(particles.has_viscosity)
+        self.auto_resolution = auto_resolution(surface, face_uvs, h, self.kernel_texels_needed)
         self.resolution_is_auto = resolution == "auto"
         resolution = self.auto_resolution if resolution == "auto" else resolution
         self.resolution = resolution
@@ -1024,12 +1026,12 @@ class SolverField:
         shortest, longest = self.field_grid.kernel_axes_texels(h)
         self.kernel_texels = float(np.median(shortest)) if len(shortest) else 0.0
         self.resolution_warning = None
-        if self.kernel_texels < AUTO_KERNEL_TEXELS:
+        if self.kernel_texels < self.kernel_texels_needed:
             remedy = (f"the largest \"auto\" picks is {AUTO_RESOLUTION_MAX}; use fewer particles or the neighbour solver"
                       if self.resolution_is_auto else f"\"auto\" picks {self.auto_resolution}")
             self.resolution_warning = (
                 f"field_resolution {resolution} gives kernels of {self.kernel_texels:.1f} texels, fewer than the "
-                f"{AUTO_KERNEL_TEXELS:g} accurate forces need: expect larger errors ({remedy})")
+                f"{self.kernel_texels_needed:g} accurate forces need: expect larger errors ({remedy})")
             print(f"warning: {self.resolution_warning}", file=sys.stderr)
         self.kernel_cut_faces = int((longest > MAX_SPLAT_RADIUS_TEXELS).sum())
         self.fold_total = 0
@@ -1138,7 +1140,7 @@ class SolverField:
         on a sample of particles; ``field_vs_pairwise_force_error`` the worst relative L2 error
         of their pressure acceleration (with the artificial viscosity) against the pairwise sums
         it stands for. The others describe the fields: their resolution, whether "auto" chose it,
-        the warning when its kernels span fewer than AUTO_KERNEL_TEXELS texels, the median kernel
+        the warning when its kernels span fewer than :func:`kernel_texels_needed`, the median kernel
         radius in texels, the folds made per step, and folds or kernels that did not fit (both
         should be 0).
         """

@@ -28,9 +28,12 @@ FIELD_PAD_TEXELS = 2
 FOOTPRINT_MARGIN = 1.05
 FOOTPRINT_MAX = 4.0
 # resolution="auto" makes the median kernel span this many texels (its shortest semi-axis): the
-# threshold measured for forces within 2% of the pairwise sums (docs/FIELD_SOLVER.md, section 6),
-# in steps of AUTO_RESOLUTION_STEP texels, at most AUTO_RESOLUTION_MAX (then with a warning).
+# threshold measured for pressure forces within 2% of the pairwise sums (docs/FIELD_SOLVER.md,
+# section 6), in steps of AUTO_RESOLUTION_STEP texels, at most AUTO_RESOLUTION_MAX (then with a
+# warning). The laminar viscosity's fields need more: AUTO_VISCOUS_KERNEL_TEXELS, the threshold
+# measured for a channel flow's velocity within 1% of the analytic (both UV maps), in viscous scenes.
 AUTO_KERNEL_TEXELS = 10.0
+AUTO_VISCOUS_KERNEL_TEXELS = 16.0
 AUTO_RESOLUTION_STEP = 64
 AUTO_RESOLUTION_MAX = 4096
 
@@ -156,9 +159,16 @@ def uv_stretch(surface: Surface, face_uvs: np.ndarray) -> float:
     return float(ratio[order][np.searchsorted(area, 0.99 * area[-1])])
 
 
-def auto_resolution(surface: Surface, face_uvs: np.ndarray, h: float) -> int:
+def kernel_texels_needed(viscous: bool) -> float:
+    """Texels a kernel's shortest semi-axis must span for the forces a scene uses: the pressure's
+    AUTO_KERNEL_TEXELS, or AUTO_VISCOUS_KERNEL_TEXELS with a laminar viscosity."""
+    return AUTO_VISCOUS_KERNEL_TEXELS if viscous else AUTO_KERNEL_TEXELS
+
+
+def auto_resolution(surface: Surface, face_uvs: np.ndarray, h: float, kernel_texels: float = AUTO_KERNEL_TEXELS) -> int:
     """The field resolution at which the median kernel over the faces with UV area spans
-    AUTO_KERNEL_TEXELS texels, in steps of AUTO_RESOLUTION_STEP, at most AUTO_RESOLUTION_MAX.
+    ``kernel_texels`` texels (:func:`kernel_texels_needed`), in steps of AUTO_RESOLUTION_STEP, at
+    most AUTO_RESOLUTION_MAX.
 
     A kernel's shortest semi-axis is :math:`h / \\sqrt{\\lambda_{max}(G)}` texels with G in texel units
     (:meth:`FieldGrid.kernel_axes_texels`); :meth:`FieldGrid.build` puts R - 2 (FIELD_PAD_TEXELS + 1)
@@ -174,7 +184,7 @@ def auto_resolution(surface: Surface, face_uvs: np.ndarray, h: float) -> int:
     extent = float((np.maximum(corners.max(axis=0), 1.0) - np.minimum(corners.min(axis=0), 0.0)).max())
     per_texel = float(np.median(h / (extent * np.sqrt(np.linalg.eigvalsh(metric[live])[:, 1]))))
     band = FIELD_PAD_TEXELS + 1
-    steps = math.ceil((AUTO_KERNEL_TEXELS / per_texel + 2 * band) / AUTO_RESOLUTION_STEP)
+    steps = math.ceil((kernel_texels / per_texel + 2 * band) / AUTO_RESOLUTION_STEP)
     return int(min(max(steps, 1) * AUTO_RESOLUTION_STEP, AUTO_RESOLUTION_MAX))
 
 
