@@ -250,7 +250,9 @@ def bake(
     Frame 1 shows the fluid where it starts; frame n shows it (n - 1) / fps seconds later.
     Images are named ``<map>.<frame:04d>.png`` (``.exr`` for maps written as EXR), on UDIM tiles
     ``<map>.<frame:04d>.<tile>.png``, one per tile (``report["mesh"]["udim_tiles"]``); ``report.json``
-    holds timings, step statistics, the passes that ran and error indicators. A failure or
+    holds timings, step statistics, the passes that ran and error indicators; its status is
+    "finished", or "unstable" when the motion broke a bound of flowtex.indicators (the report's
+    warnings say which, as stderr did when it broke). A failure or
     Ctrl-C keeps every finished frame and writes a report saying where the bake stopped, then
     re-raises.
 
@@ -381,7 +383,8 @@ def bake(
             checkpoint.remove(out_dir)
             if progress:
                 progress(frames_done, scene.frames)
-        report["status"] = "finished"
+        # every frame is baked; a bound the motion broke (flowtex.indicators) makes it suspect
+        report["status"] = "unstable" if simulation.bounds.broken else "finished"
     except BaseException as error:
         report["status"] = "interrupted" if isinstance(error, KeyboardInterrupt) else "failed"
         report["error"] = str(error) or type(error).__name__

@@ -430,7 +430,8 @@ def _finished_before(earlier: dict[str, dict], asset: Path, folder: Path, key: s
     if before is None or before.get("status") not in ("finished", "skipped") or before.get("settings_key") != key:
         return None
     report = read_report(folder)
-    if report is None or report.get("status") != "finished":
+    # an unstable bake finished too: baked again with the same settings it would break the same bound
+    if report is None or report.get("status") not in ("finished", "unstable"):
         return None
     return _result_from_report(asset, folder, report, key, "skipped", None, report["scene"]["frames"])
 

@@ -144,6 +144,11 @@ class MotionBounds:
     def warnings(self) -> list[str]:
         return list(self.warned.values())
 
+    @property
+    def broken(self) -> bool:
+        """Whether any bound broke so far: the report's status is then "unstable"."""
+        return bool(self.warned)
+
     def errors(self) -> dict:
         """The report's indicators: both ratios and the frames of their maxima."""
         return {"energy_ratio": self.energy_ratio, "energy_ratio_frame": self.energy_frame,

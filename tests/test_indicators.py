@@ -80,7 +80,9 @@ def test_a_step_too_long_trips_the_speed_bound_on_stderr_and_in_the_report(tmp_p
     assert report["errors"]["speed_ratio"] > SPEED_RATIO_LIMIT
     lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("warning:")]
     assert len(lines) == 1 and "time_step_factor" in lines[0]
-    assert report["status"] == "finished" and report["warnings"] == [lines[0][len("warning: "):]]
+    # every frame is baked, and the status says the motion broke a bound
+    assert report["status"] == "unstable" and report["frames_written"] == 3
+    assert report["warnings"] == [lines[0][len("warning: "):]]
 
 
 def test_field_fields_far_below_auto_warn_of_their_forces(tmp_path, capsys):
@@ -93,3 +95,28 @@ def test_field_fields_far_below_auto_warn_of_their_forces(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "kernels of" in err and "pressure force is" in err
     assert len(report["warnings"]) == 2 and "pressure force" in report["warnings"][1]
+    assert report["status"] == "unstable"
+
+
+def test_a_resumed_bake_keeps_the_bound_an_earlier_run_broke(tmp_path, capsys):
+    # the warning and the maxima travel in the checkpoint: the resumed run's status is unstable too
+    # (checkpoint_seconds=0 saves one every frame, the interrupted bake's last is resumed)
+    scene = Scene(particle_count=300, frames=4, resolution=32, time_step_factor=4.0, fluids=[Fluid(drag=0.0)])
+    first = bake(uv_sphere(), scene, out_dir=tmp_path / "whole", device="cpu").report
+    stops = []
+
+    def stop_after_frame_three(done, total):
+        if done == 3 and not stops:
+            stops.append(done)
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        bake(uv_sphere(), scene, out_dir=tmp_path / "resumed", device="cpu", checkpoint_seconds=0.0,
+             progress=stop_after_frame_three)
+    capsys.readouterr()
+    resumed = bake(uv_sphere(), scene, out_dir=tmp_path / "resumed", device="cpu", resume=True).report
+    assert resumed["resumed_at_frame"] >= 2 and resumed["status"] == first["status"] == "unstable"
+    assert resumed["errors"]["speed_ratio"] == pytest.approx(first["errors"]["speed_ratio"], rel=1e-6)
+    assert resumed["warnings"] == first["warnings"]
+    # said on stderr when it broke, in the first run: not again on resuming
+    assert "warning:" not in capsys.readouterr().err
