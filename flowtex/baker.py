@@ -167,6 +167,9 @@ def splat_particles_to_texels(
     face_normal: wp.array(dtype=wp.vec3),
     fluid_volume: wp.array(dtype=float),
     fluid_film: wp.array(dtype=float),
+    particle_volume: wp.array(dtype=wp.float64),
+    fluid_parcel_volume: wp.array(dtype=wp.float64),
+    with_volume: int,
     radius: float,
     poly6: float,
     per_fluid: int,
@@ -192,7 +195,8 @@ def splat_particles_to_texels(
     With ``with_airborne``, particles off the surface (flowtex/drips.py) mark nothing but the
     path they ran on it before leaving, to where they left (which their face and barycentrics
     keep), and one that was off it at the last frame starts its trail where it is (no streak
-    through the air).
+    through the air). With ``with_volume`` (the film pass, flowtex/film.py) each particle counts
+    by the share of its volume it still carries.
 
     The sum runs from the particles' side: texel points never move, so they are sorted into a
     dense grid of cells once, and each particle visits the cells of the box around its path
@@ -213,6 +217,8 @@ def splat_particles_to_texels(
     n = face_normal[particle_face[p]]
     fluid = particle_fluid[p]
     volume = fluid_volume[fluid]
+    if with_volume:
+        volume = volume * float(particle_volume[p] / fluid_parcel_volume[fluid])
     v = particle_v[p]
     start = x
     heading = wp.vec3(0.0)
@@ -723,9 +729,11 @@ class Baker:
         wetness: Shape (K,), float32; None without "wetness".
         texel_dye8: The dye the colour map shows under zero alpha, sRGB bytes in a word, shape (K,),
             uint32, with several fluids and "color"; a one-element stand-in otherwise.
-        residue_thickness: The dried residue's film [m], shape (K,), float32, which the thickness,
-            height and normal maps add to the fluid's; None while no deposition model makes one
-            (issue 17 plugs it in here; its slope must then join ``texel_slope`` too).
+        residue_thickness: The residue's film [m], shape (K,), float32, which the thickness and
+            height maps add to the fluid's; None where the scene has no film pass (flowtex/film.py,
+            whose :class:`~flowtex.film.FilmMaps` fills it each gather; the normal map does not
+            see its slope yet).
+        film: The film's maps (residue, its wetness and the stain it leaves), or None.
         height_scale: The thickness [m] that height 1 stands for.
         map_files: How each map is written (format, depth, metadata), by map name.
         image_slots, image_bytes: Where each map lies in a frame's image buffer, and its size [bytes]
@@ -772,6 +780,8 @@ class Baker:
         # the depth in simulation units, so that the slope sum_j A_j d_j grad W comes out in m/m
         self.fluid_film = wp.array(film_m / particles.meters_per_simulation_unit, dtype=wp.float32, device=device)
         self.residue_thickness: wp.array | None = None
+        self.film = None
+        self._no_volume = wp.ones(1, dtype=wp.float64, device=device)
         self.height_scale = HEIGHT_SCALE_PER_FILM * float(film_m.max())
         self.base_roughness = scene.base_roughness
         self.green_sign = -1.0 if scene.normal_convention == "directx" else 1.0
@@ -828,6 +838,12 @@ class Baker:
         # the surface area behind each texel, to integrate each fluid's dye over the surface
         self.texel_area = texel_surface_area(texel_map, mesh.face_uvs, surface.host_face_area)[covered]
         self.dye_at_start: np.ndarray | None = None
+        # (imported here: the film's stain kernel reads this module's colour encoding)
+        from flowtex.film import Film, FilmMaps
+
+        if Film.uses_film(scene):
+            self.film = FilmMaps(particles, scene, covered, self.texel_area * particles.meters_per_simulation_unit**2)
+            self.residue_thickness = self.film.residue_thickness
 
         self.image_slots = image_slots(self.maps, texel_map.width, texel_map.height, fluids)
         last = self.image_slots[self.maps[-1]]
@@ -879,12 +895,14 @@ class Baker:
             inputs=[self.cells.arrays, state.particle_x, self.previous_x, state.particle_v, self.previous_heading,
                     airborne, previous_airborne, int(with_airborne), state.particle_face, state.particle_bary,
                     self.particles.particle_fluid, self.surface.points, self.surface.faces, self.surface.face_normal,
-                    self.fluid_volume, self.fluid_film, self.radius, self._poly6, int(self.per_fluid),
+                    self.fluid_volume, self.fluid_film, *self._volume_inputs(state), self.radius, self._poly6, int(self.per_fluid),
                     int(self.with_velocity), int(self.with_trail), int(self.with_slope)],
             outputs=[self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity, self.texel_trail,
                      self.texel_trail_fluid, self.texel_slope],
             device=device,
         )
+        if self.film is not None:
+            self.film.gather(state)
         if self.per_fluid:
             wp.launch(sum_fluid_shares, dim=self.texel_count,
                       inputs=[self.texel_fluid_fraction, self.texel_trail_fluid, int(self.with_trail)],
@@ -893,6 +911,12 @@ class Baker:
             wp.launch(advance_trail_starts, dim=self.particles.particle_count,
                       inputs=[state.particle_x, airborne, int(with_airborne)],
                       outputs=[self.previous_x, self.previous_heading, previous_airborne], device=device)
+
+    def _volume_inputs(self, state: State) -> list:
+        """The splat's particle volumes (the film pass's), or stand-ins without one."""
+        if self.film is None:
+            return [self._no_volume, self._no_volume, 0]
+        return [state.particle_volume, self.film.fluid_parcel_volume, 1]
 
     def bake(self, state: State) -> dict[str, np.ndarray]:
         """The maps of one frame, as host images keyed by file stem ("color", "mask_paint", ...),
@@ -945,6 +969,8 @@ class Baker:
             wp.launch(dry_wetness, dim=self.texel_count,
                       inputs=[self.texel_trail, math.exp(-self.frame_dt / self.dry_time)],
                       outputs=[self.wetness], device=self.device)
+            if self.film is not None:
+                self.film.wet_residue(self.wetness)
         if buffer is None:
             buffer = self.frame_buffer(self.device)
         for name, slot in self.image_slots.items():
@@ -1041,6 +1067,8 @@ class Baker:
         source, fraction, per_fluid = self.image_source, self.texel_fraction, int(self.per_fluid)
         if name == "color":
             launch = (compose_color_image, texels, [source, fraction, self.texel_dye8, per_fluid, self.clear])
+        elif name == "stain" and self.film is not None:
+            launch = self.film.stain_launch(source, self.stain, self.clear, self.fluid_color, self.srgb8_of_linear12)
         elif name == "stain":
             launch = (compose_stain_image, texels, [source, self.stain, self.clear, self.srgb8_of_linear12])
         elif name == "wetness":

@@ -92,7 +92,8 @@ def move_drips(
     phase = phase_in[i]
     g = gravity[0]
     dt = step_dt[0]
-    if phase == LOST or (phase == IN_FLIGHT and dt == 0.0):
+    # phases from LOST on (the film's SETTLED, flowtex/film.py) no longer move
+    if phase >= LOST or (phase == IN_FLIGHT and dt == 0.0):
         face_out[i] = face_in[i]
         bary_out[i] = bary_in[i]
         x_out[i] = x_in[i]

@@ -74,6 +74,9 @@ def measurements(simulation, baker) -> dict:
     }
     if simulation.drips is not None:
         steps["drips"] = simulation.drips.counts(simulation.state)
+    if simulation.film is not None:
+        # where the poured volume went; relative_error is the accounting's round-off
+        errors["volume_balance"] = simulation.film.volume_balance(simulation.state)
     # each solver adds what it can say about itself (list builds, dropped neighbours, ...)
     for key, value in simulation.solver.diagnostics().items():
         (errors if key in SOLVER_ERROR_KEYS else steps)[key] = value

@@ -134,6 +134,12 @@ class Fluid:
         film_thickness: Depth of the fluid's film at rest density [m]: each particle carries the
             volume m / rho0 x film_thickness (m / rho0 is the area it covers at rest), so the
             thickness map is film_thickness wherever the fluid lies at rest.
+        deposit_rate: Thickness of the film the fluid leaves on the surface it runs over [m]
+            (m^3 laid per m^2 run over; Landau-Levich, flowtex/film.py): a drip of volume V and
+            width W stops after V / (deposit_rate W). None or 0, the default, leaves none.
+        drying_time: Time after the pour at which the fluid has dried [s]: what still runs stops
+            and becomes residue, and residue stays wet (darker, in the wetness map) until then.
+            None or 0, the default, never dries.
         source: Where the fluid starts.
     """
 
@@ -146,6 +152,8 @@ class Fluid:
     adhesion: float | None = _declare(Maybe(Real(0.0, 1.0e6)), None)
     share: float = _declare(Real(0.0, 1.0e6, low_open=True), 1.0)
     film_thickness: float = _declare(Real(0.0, 1.0, low_open=True), 1.0e-3)
+    deposit_rate: float | None = _declare(Maybe(Real(0.0, 1.0)), None)
+    drying_time: float | None = _declare(Maybe(Real(0.0, 1.0e9)), None)
     source: Source = _declare(Table(Source, "[fluids.source]"), factory=Source)
 
 
@@ -239,6 +247,11 @@ class Scene:
         base_texture: The asset's colour texture, in its own UVs, that the ``composite`` map
             lays the dye over, in place of every material's; None takes the materials' own
             (an OBJ without a material file has none).
+        absorbency: A greyscale image in the bake UVs, like an obstacle mask: white is porous,
+            black sealed; the film soaks in at the value times ``absorption_rate`` (flowtex/film.py).
+            None, the default, soaks nothing in and builds no absorption.
+        absorption_rate: How fast the film soaks in where ``absorbency`` is white [m/s of film
+            thickness]; the default 1e-4 soaks a 1 mm film in within 10 s.
     """
 
     fluids: list[Fluid] = _declare(Tables(Fluid, "[[fluids]]", min_count=1, max_count=MAX_FLUIDS),
@@ -266,6 +279,8 @@ class Scene:
     base_roughness: float = _declare(Real(0.0, 1.0), 0.5)
     base_texture: Path | None = _declare(Maybe(ImageFile()), None)
     udim: Literal["auto", "on", "off"] = _declare(Choice(UDIM_MODES), "auto")
+    absorbency: Path | None = _declare(Maybe(ImageFile()), None)
+    absorption_rate: float = _declare(Real(0.0, 1.0e3), 1.0e-4)
 
     def udim_request(self) -> bool | None:
         """``udim`` as :func:`flowtex.mesh_io.load_mesh` takes it: None for automatic."""

@@ -13,6 +13,7 @@ import warp as wp
 
 from flowtex.drips import Drips
 from flowtex.errors import FlowtexError
+from flowtex.film import Film
 from flowtex.obstacles import Obstacles
 from flowtex.particles import ParticleModel
 from flowtex.scene import Rotation, Scene
@@ -135,8 +136,13 @@ class Simulation:
         self.drips = Drips.build(surface, particles, scene)
         if self.drips is not None:
             self.drips.attach(state)
+        self.film = Film.build(surface, particles, scene)
+        if self.film is not None:
+            self.film.attach(state)
         self.state = state
         self.next_state = state.clone()
+        if self.film is not None:
+            self.film.share(self.state, self.next_state)
         self.time = 0.0
         self.frame_dt = 1.0 / scene.fps
         self.gravity_world = np.asarray(scene.gravity, dtype=np.float64) / particles.meters_per_simulation_unit
@@ -155,6 +161,8 @@ class Simulation:
             self.passes.insert(self.passes.index("integrate") + 1, "obstacles")
         if self.drips is not None:
             self.passes.append("drips")
+        if self.film is not None:
+            self.passes.append("film")
         if scene.rotation is not None:
             self.passes.append("rotation")
 
@@ -300,6 +308,8 @@ class Simulation:
             self.obstacles.enforce(self.state, self.next_state)
         if self.drips is not None:
             self.drips.step(self.state, self.next_state, self.control)
+        if self.film is not None:
+            self.film.step(self.state, self.next_state, self.control)
 
     def _record_steps(self, dt: float, count: int, limit: str) -> None:
         s = self.stats

@@ -25,7 +25,17 @@ class State:
         particle_airborne: Each particle's phase where the scene drips (flowtex.drips): 0 on the
             surface, 1 in flight (particle_x and particle_v are then its 3D position and velocity,
             particle_face and particle_bary the place it left), 2 lost to the scene; int32. None
-            in a scene that cannot drip.
+            in a scene that cannot drip. The film pass (flowtex.film) adds the phase SETTLED (3):
+            a particle whose volume is spent or that dried, at rest where it stopped.
+        particle_volume: The volume each particle still carries [m^3], float64, where the scene
+            deposits, dries or soaks in (flowtex.film); its SPH mass stays its own until it settles.
+        texel_film: Per texel of the bake image (row-major, V up as the images), the film pass's
+            accumulators, shape (H * W, 3), float64: residue [m^3], absorbed [m^3], and the time
+            [s] until which the residue there is wet. One array shared by a simulation's two
+            states (the pass adds to it in place); a clone copies it, so a frame's snapshot keeps
+            that frame's residue.
+        film_clock: Simulated time [s] the film pass keeps for drying, shape (1,), float64,
+            shared as ``texel_film`` is.
     """
 
     particle_face: wp.array
@@ -34,13 +44,16 @@ class State:
     particle_v: wp.array
     particle_rho: wp.array
     particle_airborne: wp.array | None = None
+    particle_volume: wp.array | None = None
+    texel_film: wp.array | None = None
+    film_clock: wp.array | None = None
 
     @property
     def particle_count(self) -> int:
         return len(self.particle_face)
 
     def clone(self) -> State:
-        return State(*(wp.clone(a) for a in self.arrays()))
+        return State(**{name: wp.clone(a) for name, a in self.named_arrays()})
 
     def assign(self, other: State) -> None:
         """Copies ``other`` into this state's arrays (no allocation)."""
@@ -48,8 +61,13 @@ class State:
             mine.assign(theirs)
 
     def arrays(self) -> tuple[wp.array, ...]:
-        phases = () if self.particle_airborne is None else (self.particle_airborne,)
-        return (self.particle_face, self.particle_bary, self.particle_x, self.particle_v, self.particle_rho, *phases)
+        return tuple(a for _, a in self.named_arrays())
+
+    def named_arrays(self) -> list[tuple[str, wp.array]]:
+        """The arrays the state has (the optional ones where set), with their field names."""
+        names = ("particle_face", "particle_bary", "particle_x", "particle_v", "particle_rho", "particle_airborne",
+                 "particle_volume", "texel_film", "film_clock")
+        return [(name, getattr(self, name)) for name in names if getattr(self, name) is not None]
 
 
 @dataclass(eq=False)
