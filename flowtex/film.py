@@ -156,8 +156,16 @@ def settle_film(
         # the parcel's meniscus lays this texel's film when it meets less than half of it there
         if gap > wp.float64(0.5) * t:
             claims = 1
-        deposit = wp.min(gap * film.fluid_width[fluid] * ds, left)
+        laid = gap * film.fluid_width[fluid] * ds
+        deposit = wp.min(laid, left)
         left = left - deposit
+        if deposit < laid and face == face_in[i]:
+            # spent part of the way: it stops where its volume ran out (within a face the point
+            # is linear in the barycentrics; over an edge it stops at the step's end)
+            part = float(deposit / laid)
+            bary = bary_in[i] + part * (bary - bary_in[i])
+            bary_out[i] = bary
+            x_out[i] = x_in[i] + part * (x_out[i] - x_in[i])
     soak = wp.float64(0.0)
     if film.with_absorbency:
         spot = uv_texel(uv, film.absorbency.shape[1], film.absorbency.shape[0])

@@ -1,0 +1,218 @@
+"""A film left behind, soaking in and drying (issue 17, parts 3 and 4): the exact volume balance,
+the run length a parcel's volume sets, drying that stops motion, absorption where the map is
+porous, the stain that shows the residue, and scenes without a film building nothing."""
+
+import math
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from flowtex.baker import Baker
+from flowtex.film import SETTLED, parcel_areas, parcel_volumes, wet_albedo
+from flowtex.particles import particles_at, seed_particles
+from flowtex.primitives import plane
+from flowtex.report import measurements
+from flowtex.scene import Fluid, Scene, Source
+from flowtex.simulation import Simulation
+from flowtex.surface import Surface
+from flowtex.texels import build_bake_texel_map
+
+TOP_BAND = Source(kind="uv_rect", rect=(0.3, 0.7, 0.7, 0.9))
+
+
+def simulate(scene: Scene, frames: int, mesh=None):
+    mesh = mesh if mesh is not None else plane(size=1.0, divisions=8)
+    surface = Surface.from_mesh(mesh, device="cpu")
+    particles, state = seed_particles(surface, scene)
+    simulation = Simulation(surface, particles, state, scene)
+    for frame in range(2, frames + 2):
+        simulation.advance_frame(frame)
+    return simulation, particles, mesh
+
+
+def half_white(tmp_path, size: int = 64):
+    """An absorbency map porous (white) on the right half of UV, sealed (black) on the left."""
+    image = np.zeros((size, size), dtype=np.uint8)
+    image[:, size // 2:] = 255
+    path = tmp_path / "absorbency.png"
+    Image.fromarray(image).save(path)
+    return path
+
+
+def test_volume_balance_is_exact_with_deposit_drying_and_absorbency(tmp_path):
+    """residue + absorbed + moving + in flight + lost = poured, to float64 round-off, while the
+    fluid runs (frame 8), and once it has dried (frame 14, past drying_time 0.5 s)."""
+    scene = Scene(fluids=[Fluid(name="paint", deposit_rate=2e-5, drying_time=0.5, source=TOP_BAND)],
+                  particle_count=150, fps=24.0, resolution=64, absorbency=half_white(tmp_path),
+                  absorption_rate=2e-4)
+    simulation, particles, _ = simulate(scene, frames=7)
+    running = simulation.film.volume_balance(simulation.state)
+    assert running["residue_m3"] > 0.0 and running["absorbed_m3"] > 0.0 and running["moving_m3"] > 0.0
+    assert running["relative_error"] < 1e-12
+    for frame in range(9, 16):
+        simulation.advance_frame(frame)
+    dried = measurements(simulation, _NoBaker())["errors"]["volume_balance"]
+    assert dried["moving_m3"] == 0.0 and dried["settled_particles"] == particles.particle_count
+    assert dried["relative_error"] < 1e-12
+    assert dried["poured_m3"] == pytest.approx(float(parcel_volumes(particles, scene)[0]) * particles.particle_count)
+
+
+def lone_parcel(deposit_rate: float):
+    """One particle near the top of an upright plane (gravity runs down it), laying a film."""
+    scene = Scene(fluids=[Fluid(name="paint", deposit_rate=deposit_rate)], particle_count=1, fps=24.0, resolution=256)
+    mesh = plane(size=1.0, divisions=8)
+    surface = Surface.from_mesh(mesh, device="cpu")
+    face = np.array([int(np.argmax(surface.host_points[surface.host_faces].mean(axis=1)[:, 1]))])
+    particles, state = particles_at(surface, scene, face, np.array([[1 / 3, 1 / 3, 1 / 3]]), np.array([0]), 0.02)
+    return Simulation(surface, particles, state, scene), particles, scene
+
+
+def test_a_lone_parcel_thins_as_it_runs_and_stops_after_the_run_length_its_volume_sets():
+    """Run length L = V / (t w), w = 2 sqrt(A / pi): the parcel's volume falls by t w per metre
+    run, and it settles (and stays) where the volume is spent, part of the way through its last
+    step. The path is straight down the plane, so the distance from the start is the path
+    length; the tolerance 1e-5 covers float32 positions and path pieces summed over the ~170
+    steps of the run (measured: 2e-8). The volume after a frame follows t w per metre run."""
+    simulation, particles, scene = lone_parcel(deposit_rate=1e-4)
+    area = parcel_areas(particles)[0]
+    volume = parcel_volumes(particles, scene)[0]
+    width = 2.0 * math.sqrt(area / math.pi)
+    run_length = volume / (1e-4 * width)
+    mpu = particles.meters_per_simulation_unit
+    assert 0.05 < run_length / mpu < 0.6  # it stops on the plane
+    start = simulation.state.particle_x.numpy()[0].astype(np.float64)
+    simulation.advance_frame(2)
+    thinned = simulation.state.particle_volume.numpy()[0]
+    travelled = np.linalg.norm(simulation.state.particle_x.numpy()[0] - start) * mpu
+    assert 0.0 < travelled < run_length
+    assert thinned == pytest.approx(volume - 1e-4 * width * travelled, rel=1e-3)
+    for frame in range(3, 40):
+        simulation.advance_frame(frame)
+        if simulation.state.particle_airborne.numpy()[0] == SETTLED:
+            break
+    assert simulation.state.particle_airborne.numpy()[0] == SETTLED
+    stop = simulation.state.particle_x.numpy()[0].copy()
+    assert np.linalg.norm(stop - start) * mpu == pytest.approx(run_length, rel=1e-5)
+    simulation.advance_frame(frame + 1)
+    np.testing.assert_array_equal(simulation.state.particle_x.numpy()[0], stop)
+
+
+def test_a_drip_of_more_volume_runs_farther():
+    """Parcels following over the film another laid only top it up: a drip of twice the
+    volume (twice the width) runs farther than the smaller one: L = V / (t W) doubles (measured
+    1.82 times, docs/ACCURACY.md), where parcels each laying their own film would all stop
+    after a lone parcel's run length, whatever the drip's size."""
+    lengths = []
+    for count, radius in ((40, 0.05), (160, 0.1)):
+        scene = Scene(fluids=[Fluid(name="paint", deposit_rate=1e-4,
+                                    source=Source(kind="sphere", center=(0.0, 0.35, 0.0), radius=radius))],
+                      particle_count=count, fps=24.0, resolution=256)
+        simulation, particles, _ = simulate(scene, frames=30)
+        x = simulation.state.particle_x.numpy()
+        lengths.append(0.35 / simulation.surface.stats.length_unit - x[:, 1].min())
+    assert lengths[1] > 1.5 * lengths[0]
+
+
+def test_a_dried_parcel_stops_moving_and_its_volume_becomes_residue():
+    scene = Scene(fluids=[Fluid(name="paint", drying_time=0.25, source=TOP_BAND)], particle_count=80, fps=24.0,
+                  resolution=64)
+    simulation, particles, _ = simulate(scene, frames=4)
+    assert np.all(simulation.state.particle_airborne.numpy() == 0)
+    for frame in range(6, 9):
+        simulation.advance_frame(frame)
+    state = simulation.state
+    assert np.all(state.particle_airborne.numpy() == SETTLED)
+    assert np.all(state.particle_v.numpy() == 0.0)
+    x = state.particle_x.numpy().copy()
+    simulation.advance_frame(9)
+    np.testing.assert_array_equal(simulation.state.particle_x.numpy(), x)
+    balance = simulation.film.volume_balance(simulation.state)
+    assert balance["residue_m3"] == pytest.approx(balance["poured_m3"], rel=1e-12)
+
+
+def test_volume_soaks_in_where_the_absorbency_map_is_white_and_not_where_it_is_black(tmp_path):
+    scene = Scene(fluids=[Fluid(name="paint", source=TOP_BAND)], particle_count=120, fps=24.0, resolution=64,
+                  absorbency=half_white(tmp_path), absorption_rate=1e-4)
+    simulation, _, _ = simulate(scene, frames=3)
+    absorbed = simulation.state.texel_film.numpy()[:, 1].reshape(64, 64)
+    assert absorbed[:, 32:].sum() > 0.0
+    assert absorbed[:, :31].sum() == 0.0  # a stamp reaches one texel past the line at most
+    balance = simulation.film.volume_balance(simulation.state)
+    assert balance["absorbed_m3"] == pytest.approx(absorbed.sum(), rel=1e-12)
+    assert balance["relative_error"] < 1e-12
+
+
+def settled_bake(residue_per_texel):
+    """A baker over a plane whose particles have all settled, with a residue set per texel."""
+    scene = Scene(fluids=[Fluid(name="paint", deposit_rate=1e-5, drying_time=1.0, source=TOP_BAND)],
+                  particle_count=40, fps=24.0, resolution=32, maps=("stain", "wetness", "thickness"))
+    mesh = plane(size=1.0, divisions=8)
+    surface = Surface.from_mesh(mesh, device="cpu")
+    particles, state = seed_particles(surface, scene)
+    simulation = Simulation(surface, particles, state, scene)
+    state = simulation.state
+    state.particle_airborne.fill_(int(SETTLED))
+    state.particle_volume.zero_()
+    texels = state.texel_film.numpy()
+    texels[:, 0] = residue_per_texel(np.arange(32 * 32) % 32)
+    state.texel_film.assign(texels)
+    baker = Baker(surface, particles, build_bake_texel_map(mesh, 32, device="cpu"), scene, mesh)
+    return baker.bake(state), baker
+
+
+def test_the_stain_grows_with_the_residue_and_the_thickness_map_shows_it():
+    """A residue rising along U: the stain's alpha rises with it, is 0 where there is none, and
+    the thickness map is the residue's volume over the texel's area (the fluid has settled)."""
+    residue = lambda column: 1e-9 * column  # m^3 per texel
+    images, baker = settled_bake(residue)
+    alpha = images["stain"][16, :, 3].astype(int)
+    assert alpha[0] == 0 and alpha[-1] > 0
+    assert np.all(np.diff(alpha[1:-1]) >= 0) and alpha[-2] > alpha[1]
+    texel_area = baker.surface.host_face_area.sum() / (32 * 32) * baker.particles.meters_per_simulation_unit**2
+    np.testing.assert_allclose(images["thickness"][16, 1:-1], residue(np.arange(1, 31)) / texel_area, rtol=1e-5)
+
+
+def test_wet_residue_is_darker_and_wet_until_the_fluid_dries():
+    """Residue laid while the paint runs is wet (the wetness map at 1 under it, the stain
+    darkened by Lekner & Dorf's A (1 - r_e)(1 - r_i) / (1 - r_i A)) until drying_time."""
+    scene = Scene(fluids=[Fluid(name="paint", color=(0.8, 0.5, 0.3), deposit_rate=3e-5, drying_time=0.3,
+                                source=TOP_BAND)],
+                  particle_count=120, fps=12.0, resolution=64, maps=("stain", "wetness"))
+    mesh = plane(size=1.0, divisions=8)
+    surface = Surface.from_mesh(mesh, device="cpu")
+    particles, state = seed_particles(surface, scene)
+    simulation = Simulation(surface, particles, state, scene)
+    baker = Baker(surface, particles, build_bake_texel_map(mesh, 64, device="cpu"), scene, mesh)
+    baker.bake(simulation.state)
+    simulation.advance_frame(2)
+    wet = {k: v.copy() for k, v in baker.bake(simulation.state).items()}
+    simulation.advance_frame(3)
+    simulation.advance_frame(4)  # 0.25 s: still wet
+    simulation.advance_frame(5)  # 0.33 s: dried
+    dry = baker.bake(simulation.state)
+    stained = (wet["stain"][..., 3] > 128) & (dry["stain"][..., 3] > 128)
+    assert stained.sum() > 20
+    assert np.all(wet["wetness"][stained] > 128)
+    wet_rgb = wet["stain"][stained][:, :3].astype(float).mean(axis=0)
+    dry_rgb = dry["stain"][stained][:, :3].astype(float).mean(axis=0)
+    assert np.all(wet_rgb < dry_rgb - 10)
+    assert wet_albedo(0.5) == pytest.approx(0.5 * 0.6456, rel=1e-3)
+
+
+def test_a_scene_without_film_keys_builds_no_film_pass_and_no_buffer():
+    scene = Scene(fluids=[Fluid(name="paint", source=TOP_BAND)], particle_count=60, resolution=32,
+                  maps=("stain", "thickness"))
+    simulation, particles, mesh = simulate(scene, frames=1)
+    assert simulation.film is None and "film" not in simulation.passes
+    state = simulation.state
+    assert state.particle_volume is None and state.texel_film is None and state.film_clock is None
+    assert state.particle_airborne is None
+    baker = Baker(simulation.surface, particles, build_bake_texel_map(mesh, 32, device="cpu"), scene, mesh)
+    assert baker.film is None and baker.residue_thickness is None
+    assert "volume_balance" not in measurements(simulation, _NoBaker())["errors"]
+
+
+class _NoBaker:
+    def dye_conservation(self):
+        return {}
