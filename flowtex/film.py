@@ -59,6 +59,7 @@ from flowtex.particles import ParticleModel
 from flowtex.scene import Scene
 from flowtex.state import Control, State
 from flowtex.surface import Surface
+from flowtex.udim import FIRST_TILE, udim_layout
 
 ON_SURFACE = wp.constant(0)
 SETTLED = wp.constant(3)
@@ -236,10 +237,14 @@ class Film:
         mpu = particles.meters_per_simulation_unit
         self.width = self.height = scene.resolution
         uvs = surface.host_face_uvs
-        if np.any(uvs < -1e-6) or np.any(uvs > 1.0 + 1e-6):
-            raise FlowtexError("deposit_rate, drying_time and absorbency keep their residue in the UV square "
-                               "[0, 1]^2, and this mesh's UVs leave it (UDIM tiles); bake with --no-udim or "
-                               "drop those keys")
+        # the residue is kept in the UV square, as the bake image of an atlas is (a face that spills
+        # over its edge, as Spot's do, is clamped to it as the masks are); UVs on UDIM tiles past
+        # 1001 (flowtex.udim's rule) would be stacked by the baker and are refused
+        layout, _ = udim_layout(uvs) if np.isfinite(uvs).all() else (None, "")
+        if layout is not None and layout.tiles != (FIRST_TILE,):
+            raise FlowtexError(f"deposit_rate, drying_time and absorbency keep their residue in the UV square "
+                               f"[0, 1]^2, and this mesh's UVs lie on UDIM tiles {', '.join(map(str, layout.tiles))}; "
+                               "bake with --no-udim or drop those keys")
         area = parcel_areas(particles)
         self.parcel_volume = parcel_volumes(particles, scene)
         # the area each face's texels cover: 3D area over UV area, per texel of the image

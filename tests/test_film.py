@@ -2,6 +2,7 @@
 the run length a parcel's volume sets, drying that stops motion, absorption where the map is
 porous, the stain that shows the residue, and scenes without a film building nothing."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 from PIL import Image
 
 from flowtex.baker import Baker
+from flowtex.errors import FlowtexError
 from flowtex.film import SETTLED, parcel_areas, parcel_volumes, wet_albedo
 from flowtex.particles import particles_at, seed_particles
 from flowtex.primitives import plane
@@ -211,6 +213,42 @@ def test_a_scene_without_film_keys_builds_no_film_pass_and_no_buffer():
     baker = Baker(simulation.surface, particles, build_bake_texel_map(mesh, 32, device="cpu"), scene, mesh)
     assert baker.film is None and baker.residue_thickness is None
     assert "volume_balance" not in measurements(simulation, _NoBaker())["errors"]
+
+
+def test_a_checkpoint_restores_the_film_bit_for_bit(tmp_path):
+    """The residue, the parcels' volumes, the owners of the film and the drying clock are in
+    the checkpoint: frames run again from it come out the same."""
+    scene = Scene(fluids=[Fluid(name="paint", deposit_rate=2e-5, drying_time=0.3, source=TOP_BAND)],
+                  particle_count=60, fps=24.0, resolution=64, absorbency=half_white(tmp_path))
+    simulation, _, _ = simulate(scene, frames=2)
+    saved = {name: np.array(array) for name, array in simulation.checkpoint().items()}
+    for frame in (4, 5, 6, 7, 8):
+        simulation.advance_frame(frame)
+    first = simulation.state.texel_film.numpy().copy(), simulation.state.particle_volume.numpy().copy()
+    simulation.restore(saved)
+    for frame in (4, 5, 6, 7, 8):
+        simulation.advance_frame(frame)
+    np.testing.assert_array_equal(simulation.state.texel_film.numpy(), first[0])
+    np.testing.assert_array_equal(simulation.state.particle_volume.numpy(), first[1])
+
+
+def test_uvs_that_spill_over_the_square_s_edge_keep_a_film_and_uvs_on_tile_1002_are_refused():
+    """An atlas whose UVs reach a little past [0, 1] (Spot's run from -0.052 to 1.0007) is baked
+    into the UV square, and so is its residue; UVs on another UDIM tile would be stacked by the
+    baker, so the film refuses them naming the fix."""
+    scene = Scene(fluids=[Fluid(name="paint", deposit_rate=2e-5, source=TOP_BAND)], particle_count=40,
+                  fps=24.0, resolution=32)
+    mesh = plane(size=1.0, divisions=8)
+    spilling = dataclasses.replace(mesh, face_uvs=mesh.face_uvs * 1.06 - 0.05)
+    simulation, _, _ = simulate(scene, frames=2, mesh=spilling)
+    assert simulation.film.volume_balance(simulation.state)["residue_m3"] > 0.0
+    surface = Surface.from_mesh(dataclasses.replace(mesh, face_uvs=mesh.face_uvs + np.array([1.0, 0.0])),
+                                device="cpu")
+    blob = Source(kind="sphere", center=(0.0, 0.3, 0.0), radius=0.1)
+    scene = dataclasses.replace(scene, fluids=[dataclasses.replace(scene.fluids[0], source=blob)])
+    particles, state = seed_particles(surface, scene)
+    with pytest.raises(FlowtexError, match="UDIM tiles 1002.*--no-udim"):
+        Simulation(surface, particles, state, scene)
 
 
 class _NoBaker:
