@@ -426,14 +426,18 @@ def accumulate_stain(
     stain: wp.array(dtype=wp.vec4),
 ):
     """Stain, linear RGB and alpha: where the fluid's path covers a texel with alpha a, its colour
-    moves towards the passing dye, rgb <- rgb (1 - a) + dye a, and alpha keeps its maximum."""
+    moves towards the passing dye, rgb <- rgb (1 - a) + dye a, and alpha keeps its maximum. The
+    first dye a texel gets is its colour (there is no colour under it to blend with, and a blend
+    with the zero it starts at would darken faint marks towards black)."""
     t = wp.tid()
     trail = texel_trail[t]
     if trail > COVERAGE_START:
         blend = coverage(trail)
         dye = mixed_dye(texel_trail_fluid, t, fluid_color, per_fluid)
         old = stain[t]
-        rgb = wp.vec3(old[0], old[1], old[2]) * (1.0 - blend) + dye * blend
+        rgb = dye
+        if old[3] > 0.0:
+            rgb = wp.vec3(old[0], old[1], old[2]) * (1.0 - blend) + dye * blend
         stain[t] = wp.vec4(rgb[0], rgb[1], rgb[2], wp.max(old[3], blend))
 
 

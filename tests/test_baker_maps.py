@@ -108,7 +108,8 @@ def test_stain_blends_towards_the_passing_dye_and_keeps_its_strongest_alpha(devi
 
     red, blue, half = srgb_to_linear(np.float32(RED)), srgb_to_linear(np.float32(BLUE)), coverage(0.375)
     on_red = np.append(linear_to_srgb8(red * (1 - half) + blue * half), 255)
-    only_blue = np.append(linear_to_srgb8(blue * half), to_8bit(half))
+    # the first dye a texel gets is its colour, at the pass's alpha (not blue darkened by a blend with black)
+    only_blue = np.append(linear_to_srgb8(blue), to_8bit(half))
     values = np.where(left_half[:, None] > 0, on_red, only_blue).astype(np.uint8)
     np.testing.assert_array_equal(image, expected_image(baker, values, [*srgb8(RED), 0]))
 
