@@ -970,6 +970,8 @@ class Baker:
                       inputs=[self.texel_trail, self.texel_trail_fluid, self.fluid_color, int(self.per_fluid)],
                       outputs=[self.stain], device=self.device)
         if self.wetness is not None:
+            if self.film is not None:
+                self.film.dry_residue(self.wetness)
             wp.launch(dry_wetness, dim=self.texel_count,
                       inputs=[self.texel_trail, math.exp(-self.frame_dt / self.dry_time)],
                       outputs=[self.wetness], device=self.device)

@@ -29,15 +29,21 @@ with time; a constant rate is its mean over a short contact and is documented as
 Drying. A fluid with a ``drying_time`` T [s] has dried T after the pour: the parcels still
 moving then stop where they are and their volume becomes residue (drying ends motion; the
 solvent's loss is not modelled, the balance counts the paint's volume). Residue laid while the
-fluid runs is wet until T, which the baker's wetness and stain maps show (flowtex.baker).
+fluid runs is wet until T, which the baker's wetness and stain maps show (flowtex.baker): wet
+residue is darker in the stain and keeps the wetness up; once every fluid that left residue on a
+texel has dried, the texel's wetness is gone (only fluid passing it again wets it).
 
 A parcel whose volume is spent, or that dried, settles: phase SETTLED in
 ``State.particle_airborne`` (allocated here when the scene has no drips), at rest, out of the
 neighbour lists as particles in flight are, and no longer baked as fluid.
 
-The deposit is laid at the texels of a square stamp about the parcel's width, around the texel
-its position falls in, every step; a step moves a parcel less than its width (the Courant limit,
-flowtex.simulation), so a run leaves a continuous mark. Every amount a particle loses is the
+The deposit is laid every step over a square of the parcel's width w_j centred on its exact UV
+position, each texel taking the share of the square's area that falls in it (the square's
+overlap with the texel's row and column, so the shares sum to 1 and a trail has no aliasing
+steps); a parcel narrower than a texel lays a texel-wide square, which is bilinear splatting. A
+step moves a parcel less than its width (the Courant limit, flowtex.simulation), so a run
+leaves a continuous mark, and parcels at rest spacing (sqrt(A_j) apart, less than w_j) that
+dry leave a closed film rather than dots. Every amount a particle loses is the
 amount the texels gain, in float64, so
 
     residue + absorbed + carried (on the surface, in flight, lost) = poured
@@ -63,9 +69,10 @@ from flowtex.udim import FIRST_TILE, udim_layout
 
 ON_SURFACE = wp.constant(0)
 SETTLED = wp.constant(3)
-# The stamp reaches at most this many texels either side of the parcel's own: a parcel wider than
-# 9 texels lays its film over 9 x 9 (a thin stripe at a coarse map is still continuous).
-MAX_STAMP_HALF_WIDTH = 4
+# The square a parcel lays its film over spans at least one texel (bilinear splatting: no gaps
+# between texels) and at most this many: a parcel wider than 9 texels lays its film over 9 x 9,
+# which keeps the kernel's loop short (a coarse parcel on a fine map still leaves a continuous mark).
+MAX_STAMP_TEXELS = wp.constant(9.0)
 # texel_film's columns
 RESIDUE, ABSORBED, WET_UNTIL, OWNER = 0, 1, 2, 3
 # the time until which residue of a fluid that never dries is wet
@@ -100,6 +107,13 @@ def uv_texel(uv: wp.vec2, width: int, height: int):
     col = wp.clamp(int(uv[0] * float(width)), 0, width - 1)
     row = wp.clamp(int((1.0 - uv[1]) * float(height)), 0, height - 1)
     return wp.vec2i(row, col)
+
+
+@wp.func
+def overlap(low: wp.float64, high: wp.float64, cell: int):
+    """The length of [low, high] that lies in [cell, cell + 1] (float64: the shares a parcel's
+    volume is split into sum to 1 to the balance's round-off)."""
+    return wp.max(wp.min(high, wp.float64(cell + 1)) - wp.max(low, wp.float64(cell)), wp.float64(0.0))
 
 
 @wp.kernel
@@ -175,9 +189,7 @@ def settle_film(
         left = left - soak
     now = clock[0] + dt
     drying = film.fluid_drying_time[fluid]
-    dried = int(0)
     if now >= drying:
-        dried = 1
         deposit = deposit + left
         left = wp.float64(0.0)
     if left <= wp.float64(0.0):
@@ -187,18 +199,26 @@ def settle_film(
     volume_out[i] = left
     if deposit == wp.float64(0.0) and soak == wp.float64(0.0):
         return
-    reach = wp.min(int(0.5 * float(film.fluid_width[fluid] / film.meters_per_unit) * film.face_texels_per_length[face]),
-                   MAX_STAMP_HALF_WIDTH)
-    share = wp.float64(1.0) / wp.float64((2 * reach + 1) * (2 * reach + 1))
-    for dr in range(-reach, reach + 1):
-        for dc in range(-reach, reach + 1):
-            row = wp.clamp(texel[0] + dr, 0, film.height - 1)
-            col = wp.clamp(texel[1] + dc, 0, film.width - 1)
-            k = row * film.width + col
+    # the parcel's square in texel coordinates (x along columns, y down the rows), about its UV
+    span = wp.float64(wp.clamp(float(film.fluid_width[fluid] / film.meters_per_unit) * film.face_texels_per_length[face],
+                               1.0, MAX_STAMP_TEXELS))
+    x = wp.float64(uv[0]) * wp.float64(film.width)
+    y = (wp.float64(1.0) - wp.float64(uv[1])) * wp.float64(film.height)
+    half = wp.float64(0.5) * span
+    x0, x1 = x - half, x + half
+    y0, y1 = y - half, y + half
+    for r in range(int(wp.floor(y0)), int(wp.floor(y1)) + 1):
+        row_share = overlap(y0, y1, r) / span
+        for c in range(int(wp.floor(x0)), int(wp.floor(x1)) + 1):
+            share = row_share * overlap(x0, x1, c) / span
+            if share <= wp.float64(0.0):
+                continue
+            # the square's part past the image's edge lands on the edge texels, so no volume is lost
+            k = wp.clamp(r, 0, film.height - 1) * film.width + wp.clamp(c, 0, film.width - 1)
             if deposit > wp.float64(0.0):
                 wp.atomic_add(texel_film, k, RESIDUE, deposit * share)
-                if dried == 0:
-                    wp.atomic_max(texel_film, k, WET_UNTIL, drying)
+                # residue laid as the fluid dries is dry at once (the maps clear its wetness)
+                wp.atomic_max(texel_film, k, WET_UNTIL, drying)
                 if claims:
                     texel_film[k, OWNER] = wp.float64(i)
             if soak > wp.float64(0.0):
@@ -382,10 +402,12 @@ def gather_film(
     residue_thickness: wp.array(dtype=float),
     stain_opacity: wp.array(dtype=float),
     residue_wet: wp.array(dtype=float),
+    residue_dried: wp.array(dtype=wp.int32),
 ):
     """Per baker texel: the residue's thickness [m]; the stain's opacity, a pigment layer's
     1 - exp(-(residue + absorbed) / hiding) (Beer-Lambert: one film of ``hiding`` thickness hides
-    63% of what is under it); and, while the residue is wet, the residue's own opacity (else 0)."""
+    63% of what is under it); while the residue is wet, the residue's own opacity (else 0); and
+    whether every fluid that left residue there has dried."""
     k = wp.tid()
     t = covered[k]
     residue = texel_film[t, RESIDUE] / texel_area[k]
@@ -393,9 +415,22 @@ def gather_film(
     residue_thickness[k] = float(residue)
     stain_opacity[k] = float(wp.float64(1.0) - wp.exp(-(residue + absorbed) / hiding))
     wet = float(0.0)
+    dried = int(0)
     if film_clock[0] < texel_film[t, WET_UNTIL]:
         wet = float(wp.float64(1.0) - wp.exp(-residue / hiding))
+    elif texel_film[t, WET_UNTIL] > wp.float64(0.0):
+        dried = 1
     residue_wet[k] = wet
+    residue_dried[k] = dried
+
+
+@wp.kernel
+def dry_over_residue(residue_dried: wp.array(dtype=wp.int32), wetness: wp.array(dtype=float)):
+    """Where the fluids that left residue have dried, the wetness they left is gone (the fluid
+    that passes this frame wets the texel again)."""
+    k = wp.tid()
+    if residue_dried[k]:
+        wetness[k] = 0.0
 
 
 @wp.kernel
@@ -444,8 +479,9 @@ class FilmMaps:
         covered: The baker's texels (flat image index, in the baker's order), shape (K,).
         texel_area: The surface area behind each of them [m^2], shape (K,).
 
-    Attributes (device, shape (K,), float32): residue_thickness [m], stain_opacity, residue_wet
-    (see :func:`gather_film`); fluid_parcel_volume, shape (fluids,), float64 [m^3].
+    Attributes (device, shape (K,)): residue_thickness [m], stain_opacity, residue_wet (float32)
+    and residue_dried (int32), see :func:`gather_film`; fluid_parcel_volume, shape (fluids,),
+    float64 [m^3].
     """
 
     def __init__(self, particles: ParticleModel, scene: Scene, covered: np.ndarray, texel_area: np.ndarray):
@@ -461,11 +497,19 @@ class FilmMaps:
         self.residue_thickness = wp.zeros(count, dtype=float, device=device)
         self.stain_opacity = wp.zeros(count, dtype=float, device=device)
         self.residue_wet = wp.zeros(count, dtype=float, device=device)
+        self.residue_dried = wp.zeros(count, dtype=wp.int32, device=device)
 
     def gather(self, state: State) -> None:
         wp.launch(gather_film, dim=len(self.covered),
                   inputs=[state.texel_film, state.film_clock, self.covered, self.texel_area, self.hiding],
-                  outputs=[self.residue_thickness, self.stain_opacity, self.residue_wet], device=self.device)
+                  outputs=[self.residue_thickness, self.stain_opacity, self.residue_wet, self.residue_dried],
+                  device=self.device)
+
+    def dry_residue(self, wetness: wp.array) -> None:
+        """Clears ``wetness`` (the baker's, before this frame's trail wets it) where the residue
+        has dried: a stain that dried is no longer wet."""
+        wp.launch(dry_over_residue, dim=len(self.covered), inputs=[self.residue_dried], outputs=[wetness],
+                  device=self.device)
 
     def wet_residue(self, wetness: wp.array) -> None:
         """Keeps ``wetness`` (the baker's, advanced for this frame) wet under wet residue."""

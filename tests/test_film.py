@@ -176,8 +176,9 @@ def test_the_stain_grows_with_the_residue_and_the_thickness_map_shows_it():
 
 
 def test_wet_residue_is_darker_and_wet_until_the_fluid_dries():
-    """Residue laid while the paint runs is wet (the wetness map at 1 under it, the stain
-    darkened by Lekner & Dorf's A (1 - r_e)(1 - r_i) / (1 - r_i A)) until drying_time."""
+    """Residue laid while the paint runs is wet (the wetness map high under it, the stain
+    darkened by Lekner & Dorf's A (1 - r_e)(1 - r_i) / (1 - r_i A)) until drying_time; then the
+    stain is the dry colour and, once no fluid passes, no longer wet."""
     scene = Scene(fluids=[Fluid(name="paint", color=(0.8, 0.5, 0.3), deposit_rate=3e-5, drying_time=0.3,
                                 source=TOP_BAND)],
                   particle_count=120, fps=12.0, resolution=64, maps=("stain", "wetness"))
@@ -199,6 +200,11 @@ def test_wet_residue_is_darker_and_wet_until_the_fluid_dries():
     wet_rgb = wet["stain"][stained][:, :3].astype(float).mean(axis=0)
     dry_rgb = dry["stain"][stained][:, :3].astype(float).mean(axis=0)
     assert np.all(wet_rgb < dry_rgb - 10)
+    # a frame later no fluid passes: the dry stain stays, its wetness is gone
+    simulation.advance_frame(6)
+    later = baker.bake(simulation.state)
+    assert np.all(later["wetness"][stained] == 0)
+    np.testing.assert_array_equal(later["stain"][stained], dry["stain"][stained])
     assert wet_albedo(0.5) == pytest.approx(0.5 * 0.6456, rel=1e-3)
 
 
