@@ -73,8 +73,10 @@ SETTLED = wp.constant(3)
 # between texels) and at most this many: a parcel wider than 9 texels lays its film over 9 x 9,
 # which keeps the kernel's loop short (a coarse parcel on a fine map still leaves a continuous mark).
 MAX_STAMP_TEXELS = wp.constant(9.0)
-# texel_film's columns
-RESIDUE, ABSORBED, WET_UNTIL, OWNER = 0, 1, 2, 3
+# texel_film's columns: volumes [m^3], the time the residue dries [s], the parcel whose meniscus
+# laid it, and the fluid that last laid or soaked volume there (its dye where no trail was recorded)
+RESIDUE, ABSORBED, WET_UNTIL, OWNER, FLUID = 0, 1, 2, 3, 4
+FILM_COLUMNS = 5
 # the time until which residue of a fluid that never dries is wet
 NEVER = 1.0e300
 
@@ -223,6 +225,7 @@ def settle_film(
                     texel_film[k, OWNER] = wp.float64(i)
             if soak > wp.float64(0.0):
                 wp.atomic_add(texel_film, k, ABSORBED, soak * share)
+            texel_film[k, FLUID] = wp.float64(fluid)
 
 
 @wp.kernel
@@ -309,8 +312,9 @@ class Film:
         device = self.surface.device
         fluid = self.particles.particle_fluid.numpy()
         state.particle_volume = wp.array(self.parcel_volume[fluid], dtype=wp.float64, device=device)
-        texels = np.zeros((self.width * self.height, 4), dtype=np.float64)
+        texels = np.zeros((self.width * self.height, FILM_COLUMNS), dtype=np.float64)
         texels[:, OWNER] = -1.0
+        texels[:, FLUID] = -1.0
         state.texel_film = wp.array(texels, dtype=wp.float64, device=device)
         state.film_clock = wp.zeros(1, dtype=wp.float64, device=device)
         if state.particle_airborne is None:
@@ -403,11 +407,13 @@ def gather_film(
     stain_opacity: wp.array(dtype=float),
     residue_wet: wp.array(dtype=float),
     residue_dried: wp.array(dtype=wp.int32),
+    residue_fluid: wp.array(dtype=wp.int32),
 ):
     """Per baker texel: the residue's thickness [m]; the stain's opacity, a pigment layer's
     1 - exp(-(residue + absorbed) / hiding) (Beer-Lambert: one film of ``hiding`` thickness hides
     63% of what is under it); while the residue is wet, the residue's own opacity (else 0); and
-    whether every fluid that left residue there has dried."""
+    whether every fluid that left residue there has dried; and the fluid that last left volume
+    there (0 where none did)."""
     k = wp.tid()
     t = covered[k]
     residue = texel_film[t, RESIDUE] / texel_area[k]
@@ -422,6 +428,7 @@ def gather_film(
         dried = 1
     residue_wet[k] = wet
     residue_dried[k] = dried
+    residue_fluid[k] = wp.max(int(texel_film[t, FLUID]), 0)
 
 
 @wp.kernel
@@ -446,6 +453,7 @@ def compose_film_stain_image(
     stain: wp.array(dtype=wp.vec4),
     stain_opacity: wp.array(dtype=float),
     residue_wet: wp.array(dtype=float),
+    residue_fluid: wp.array(dtype=wp.int32),
     clear: wp.uint32,
     fluid_color: wp.array(dtype=wp.vec3),
     srgb8_of_linear12: wp.array(dtype=wp.uint8),
@@ -453,7 +461,8 @@ def compose_film_stain_image(
 ):
     """Stain map of a scene with a film, RGBA in sRGB: alpha is the residue's (and absorbed
     fluid's) opacity, so the stain shows how much is left, not only where fluid was; RGB is the
-    dye that passed (the baker's stain colour; the first fluid's where none was recorded),
+    dye that passed (the baker's stain colour; where the fluid's path left none, as at the rim
+    of the residue a parcel lays over its width, the colour of the fluid that left the residue),
     darkened by :func:`wet_albedo` while the residue is wet."""
     i = wp.tid()
     s = image_source[i]
@@ -462,7 +471,7 @@ def compose_film_stain_image(
         opacity = stain_opacity[s]
         if opacity > 0.0:
             texel = stain[s]
-            rgb = fluid_color[0]
+            rgb = fluid_color[residue_fluid[s]]
             if texel[3] > 0.0:
                 rgb = wp.vec3(texel[0], texel[1], texel[2])
             if residue_wet[s] > 0.0:
@@ -480,7 +489,7 @@ class FilmMaps:
         texel_area: The surface area behind each of them [m^2], shape (K,).
 
     Attributes (device, shape (K,)): residue_thickness [m], stain_opacity, residue_wet (float32)
-    and residue_dried (int32), see :func:`gather_film`; fluid_parcel_volume, shape (fluids,),
+    and residue_dried, residue_fluid (int32), see :func:`gather_film`; fluid_parcel_volume, shape (fluids,),
     float64 [m^3].
     """
 
@@ -498,11 +507,13 @@ class FilmMaps:
         self.stain_opacity = wp.zeros(count, dtype=float, device=device)
         self.residue_wet = wp.zeros(count, dtype=float, device=device)
         self.residue_dried = wp.zeros(count, dtype=wp.int32, device=device)
+        self.residue_fluid = wp.zeros(count, dtype=wp.int32, device=device)
 
     def gather(self, state: State) -> None:
         wp.launch(gather_film, dim=len(self.covered),
                   inputs=[state.texel_film, state.film_clock, self.covered, self.texel_area, self.hiding],
-                  outputs=[self.residue_thickness, self.stain_opacity, self.residue_wet, self.residue_dried],
+                  outputs=[self.residue_thickness, self.stain_opacity, self.residue_wet, self.residue_dried,
+                           self.residue_fluid],
                   device=self.device)
 
     def dry_residue(self, wetness: wp.array) -> None:
@@ -519,4 +530,5 @@ class FilmMaps:
     def stain_launch(self, source, stain, clear, fluid_color, srgb8_of_linear12):
         """The baker's (kernel, dim, inputs) for the stain image."""
         return (compose_film_stain_image, source.shape[0],
-                [source, stain, self.stain_opacity, self.residue_wet, clear, fluid_color, srgb8_of_linear12])
+                [source, stain, self.stain_opacity, self.residue_wet, self.residue_fluid, clear, fluid_color,
+                 srgb8_of_linear12])

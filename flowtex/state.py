@@ -30,10 +30,11 @@ class State:
         particle_volume: The volume each particle still carries [m^3], float64, where the scene
             deposits, dries or soaks in (flowtex.film); its SPH mass stays its own until it settles.
         texel_film: Per texel of the bake image (row-major, V up as the images), the film pass's
-            accumulators, shape (H * W, 3), float64: residue [m^3], absorbed [m^3], and the time
-            [s] until which the residue there is wet. One array shared by a simulation's two
-            states (the pass adds to it in place); a clone copies it, so a frame's snapshot keeps
-            that frame's residue.
+            accumulators, shape (H * W, 5), float64: residue [m^3], absorbed [m^3], the time
+            [s] until which the residue there is wet, the parcel whose meniscus laid it and the
+            fluid that last left volume there (-1 for none; flowtex.film's columns). One array
+            shared by a simulation's two states (the pass adds to it in place); a clone copies
+            it, so a frame's snapshot keeps that frame's residue.
         film_clock: Simulated time [s] the film pass keeps for drying, shape (1,), float64,
             shared as ``texel_film`` is.
     """

@@ -11,6 +11,7 @@ from PIL import Image
 
 from flowtex.baker import Baker
 from flowtex.errors import FlowtexError
+from flowtex.images import linear_to_srgb8, srgb_to_linear
 from flowtex.film import SETTLED, parcel_areas, parcel_volumes, wet_albedo
 from flowtex.particles import particles_at, seed_particles
 from flowtex.primitives import plane
@@ -145,10 +146,12 @@ def test_volume_soaks_in_where_the_absorbency_map_is_white_and_not_where_it_is_b
     assert balance["relative_error"] < 1e-12
 
 
-def settled_bake(residue_per_texel):
-    """A baker over a plane whose particles have all settled, with a residue set per texel."""
-    scene = Scene(fluids=[Fluid(name="paint", deposit_rate=1e-5, drying_time=1.0, source=TOP_BAND)],
-                  particle_count=40, fps=24.0, resolution=32, maps=("stain", "wetness", "thickness"))
+def settled_bake(residue_per_texel, fluid_per_texel=None, colors=((0.8, 0.5, 0.3),)):
+    """A baker over a plane whose particles have all settled, with a residue (and the fluid that
+    left it, one fluid of each colour) set per texel."""
+    fluids = [Fluid(name=f"paint{k}", color=color, deposit_rate=1e-5, drying_time=1.0, source=TOP_BAND)
+              for k, color in enumerate(colors)]
+    scene = Scene(fluids=fluids, particle_count=40, fps=24.0, resolution=32, maps=("stain", "wetness", "thickness"))
     mesh = plane(size=1.0, divisions=8)
     surface = Surface.from_mesh(mesh, device="cpu")
     particles, state = seed_particles(surface, scene)
@@ -158,6 +161,8 @@ def settled_bake(residue_per_texel):
     state.particle_volume.zero_()
     texels = state.texel_film.numpy()
     texels[:, 0] = residue_per_texel(np.arange(32 * 32) % 32)
+    if fluid_per_texel is not None:
+        texels[:, 4] = fluid_per_texel(np.arange(32 * 32) % 32)
     state.texel_film.assign(texels)
     baker = Baker(surface, particles, build_bake_texel_map(mesh, 32, device="cpu"), scene, mesh)
     return baker.bake(state), baker
@@ -173,6 +178,19 @@ def test_the_stain_grows_with_the_residue_and_the_thickness_map_shows_it():
     assert np.all(np.diff(alpha[1:-1]) >= 0) and alpha[-2] > alpha[1]
     texel_area = baker.surface.host_face_area.sum() / (32 * 32) * baker.particles.meters_per_simulation_unit**2
     np.testing.assert_allclose(images["thickness"][16, 1:-1], residue(np.arange(1, 31)) / texel_area, rtol=1e-5)
+
+
+def test_residue_where_no_trail_was_recorded_has_the_colour_of_the_fluid_that_left_it():
+    """The rim of the square a parcel lays its film over lies past its path's coverage: the
+    stain there is the depositing fluid's dye, not the first fluid's (blue drips had red rims)."""
+    red, blue = (0.8, 0.1, 0.1), (0.1, 0.2, 0.9)
+    images, _ = settled_bake(lambda column: np.full(column.shape, 1e-8), lambda column: (column >= 16).astype(float),
+                             colors=(red, blue))
+    stain = images["stain"][16]
+    for columns, color in ((slice(2, 14), red), (slice(18, 30), blue)):
+        dye8 = linear_to_srgb8(srgb_to_linear(np.asarray(color, dtype=np.float32)))
+        np.testing.assert_array_equal(stain[columns, :3], np.broadcast_to(dye8, (12, 3)))
+    assert np.all(stain[2:30, 3] > 0)
 
 
 def test_wet_residue_is_darker_and_wet_until_the_fluid_dries():
