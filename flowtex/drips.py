@@ -1,14 +1,16 @@
 """Drips that fall: particles the surface cannot hold leave it, fly under gravity and land where they hit.
 
-A particle of the film is held to the surface by its fluid's ``adhesion`` a_adh [m/s^2]: the
-largest acceleration towards the surface the film's attachment can supply (per unit mass).
+A particle of the film is held to the surface by its fluid's ``adhesion`` a_adh [m/s^2] times
+the wettability w under it (the scene's map, 1 without one; :mod:`flowtex.adhesion`, which
+gives the same number its meaning along the surface): the largest acceleration towards the
+surface the film's attachment can supply (per unit mass).
 Staying on the smooth surface (outward unit normal n, normal curvature kappa along the
 velocity v) needs an acceleration towards it of
 
     a_needed = g . n + |v|^2 kappa,
 
 gravity's pull away from the surface plus the centripetal acceleration of a path that bends
-with a convex surface. The particle detaches when a_needed > a_adh (a force balance along n).
+with a convex surface. The particle detaches when a_needed > w a_adh (a force balance along n).
 With a_adh = 0 every surface that faces down at all drips; on a ceiling (g . n = |g|) any
 a_adh below |g| drips. kappa is the larger of the smooth surface's curvature (the derivative
 of the interpolated corner normals along v) and, where the step crossed a crease (corner
@@ -36,6 +38,7 @@ import math
 import numpy as np
 import warp as wp
 
+from flowtex.adhesion import Wettability, wettability_at, wettability_map
 from flowtex.particles import ParticleModel
 from flowtex.scene import Scene
 from flowtex.solvers.walk import smooth_normal
@@ -68,6 +71,7 @@ def move_drips(
     mesh: wp.uint64,
     particle_fluid: wp.array(dtype=wp.int32),
     fluid_adhesion: wp.array(dtype=float),
+    wettability: Wettability,
     gravity: wp.array(dtype=wp.vec3),
     step_dt: wp.array(dtype=float),
     h: float,
@@ -164,7 +168,10 @@ def move_drips(
                 travelled = wp.length(x_out[i] - x_in[i])
                 kappa = wp.max(kappa, wp.max(turn - kappa * travelled, 0.0) / h)
     needed = wp.dot(g, n) + speed * speed * kappa
-    if needed > fluid_adhesion[particle_fluid[i]]:
+    hold = fluid_adhesion[particle_fluid[i]]
+    if not wp.isinf(hold):  # a fluid with no adhesion clings on any substrate
+        hold = hold * wettability_at(wettability, face, bary)
+    if needed > hold:
         # it leaves with the velocity it had before the step turned it over a crease
         phase_out[i] = IN_FLIGHT
         v_out[i] = v_in[i]
@@ -191,13 +198,14 @@ class Drips:
     landed and lost particles over the run, on the device.
     """
 
-    def __init__(self, surface: Surface, particles: ParticleModel, adhesion: np.ndarray):
+    def __init__(self, surface: Surface, particles: ParticleModel, adhesion: np.ndarray, wettability: Wettability):
         device = surface.device
         self.surface = surface
         self.particles = particles
         self.mesh = wp.Mesh(points=surface.points, indices=wp.array(surface.host_faces.astype(np.int32).ravel(),
                                                                      dtype=wp.int32, device=device))
         self.fluid_adhesion = wp.array(adhesion, dtype=wp.float32, device=device)
+        self.wettability = wettability
         lower, upper = surface.bounds
         margin = 0.5 * float(np.linalg.norm(upper - lower))
         self.lower, self.upper = wp.vec3(*(lower - margin)), wp.vec3(*(upper + margin))
@@ -207,8 +215,8 @@ class Drips:
     def build(surface: Surface, particles: ParticleModel, scene: Scene) -> Drips | None:
         """The pass, or None when nothing can drip: no fluid has an adhesion, or there is no
         convex crease for a fast film to fly off and, with a fixed model, no walkable face whose normal has gravity's pull away from it
-        above every fluid's adhesion, or, with a turning model, gravity no stronger than every
-        fluid's adhesion."""
+        above every fluid's adhesion (times the lowest wettability), or, with a turning model,
+        gravity no stronger than every fluid's adhesion (times the lowest wettability)."""
         mpu = particles.meters_per_simulation_unit
         # a fluid with no adhesion given clings always
         adhesion = np.array([math.inf if fluid.adhesion is None else fluid.adhesion for fluid in scene.fluids],
@@ -220,9 +228,10 @@ class Drips:
             pull = float(np.linalg.norm(gravity))
         else:
             pull = float((surface.host_face_normal[surface.walkable_faces] @ gravity).max(initial=-math.inf))
-        if pull <= adhesion.min() and not has_convex_crease(surface):
+        wettability, lowest = wettability_map(surface, scene)
+        if pull <= adhesion.min() * lowest and not has_convex_crease(surface):
             return None
-        return Drips(surface, particles, adhesion)
+        return Drips(surface, particles, adhesion, wettability)
 
     def attach(self, *states: State) -> None:
         """Gives each state its particles' phases, all on the surface."""
@@ -234,7 +243,7 @@ class Drips:
         stepped from ``state_in``); only launches, so it can be captured."""
         wp.launch(move_drips, dim=self.particles.particle_count,
                   inputs=[self.surface.arrays, self.mesh.id, self.particles.particle_fluid, self.fluid_adhesion,
-                          control.gravity, control.dt, self.particles.smoothing_length, self.lower, self.upper,
+                          self.wettability, control.gravity, control.dt, self.particles.smoothing_length, self.lower, self.upper,
                           state_in.particle_face, state_in.particle_bary, state_in.particle_x, state_in.particle_v,
                           state_in.particle_airborne],
                   outputs=[state_out.particle_face, state_out.particle_bary, state_out.particle_x,

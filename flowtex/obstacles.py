@@ -16,6 +16,7 @@ from PIL import Image
 from flowtex.scene import Obstacle
 from flowtex.state import State
 from flowtex.surface import Surface, point_on_face
+from flowtex.uv_maps import read_grey, texel_at, uv_on_face
 
 # The mask is blurred over this many texels before its gradient gives the outline's normal.
 MASK_NORMAL_BLUR = 2
@@ -35,12 +36,7 @@ class ObstacleSet:
 
 @wp.func
 def mask_texel(obstacles: ObstacleSet, face: int, bary: wp.vec3):
-    uv = bary[0] * obstacles.face_uv[face, 0] + bary[1] * obstacles.face_uv[face, 1] + bary[2] * obstacles.face_uv[face, 2]
-    height = obstacles.mask.shape[0]
-    width = obstacles.mask.shape[1]
-    col = wp.clamp(int(uv[0] * float(width)), 0, width - 1)
-    row = wp.clamp(int((1.0 - uv[1]) * float(height)), 0, height - 1)
-    return wp.vec2i(row, col)
+    return texel_at(obstacles.mask, uv_on_face(obstacles.face_uv, face, bary))
 
 
 @wp.func
@@ -184,7 +180,7 @@ class Obstacles:
         if masks:
             solid = np.zeros((1, 1), dtype=np.float32)
             for o in masks:
-                image = np.asarray(Image.open(o.image).convert("L"), dtype=np.float32) / 255.0
+                image = read_grey(o.image)
                 solid = image if solid.shape == (1, 1) else np.maximum(solid, np.asarray(
                     Image.fromarray(image).resize(solid.shape[::-1]), dtype=np.float32))
             data.mask = wp.array(solid, dtype=float, device=device)

@@ -124,12 +124,16 @@ class Fluid:
             where fluids of different density meet.
         drag: Friction with the surface underneath [1/s]: a thin film runs down a wall at about
             g / drag. The default, 15/s, runs at about 0.65 m/s.
-        adhesion: The largest acceleration towards the surface that holds the fluid's film to it
-            [m/s^2] (flowtex/drips.py): where gravity's pull away from the surface, plus the
-            centripetal pull of a path over a sharp convex edge, exceeds it, the fluid drips off.
-            0 drips from every surface that faces down at all; 5 (about g / 2) holds a film on an
-            overhang until its normal is within 59 degrees of straight down. None, the default,
-            clings always: nothing drips and no drip pass runs.
+        adhesion: The largest acceleration the fluid's attachment to the surface supplies
+            [m/s^2], times the wettability under it (Scene.wettability). Towards the surface it
+            holds the film (flowtex/drips.py): where gravity's pull away from the surface, plus
+            the centripetal pull of a path over a sharp convex edge, exceeds it, the fluid drips
+            off; 0 drips from every surface that faces down at all, 5 (about g / 2) holds a film
+            on an overhang until its normal is within 59 degrees of straight down. Along the
+            surface it retains drops (flowtex/adhesion.py): a drop stays put where the slope's
+            pull g sin(tilt) is below it and runs, held back by it, on steeper slopes; 5 holds
+            drops on slopes below asin(5 / 9.81) = 31 degrees. None, the default, clings always
+            and is not held along the surface: nothing drips, and neither pass runs for it.
         share: Relative share of the particle count.
         film_thickness: Depth of the fluid's film at rest density [m]: each particle carries the
             volume m / rho0 x film_thickness (m / rho0 is the area it covers at rest), so the
@@ -236,6 +240,11 @@ class Scene:
             "on" also for UVs in [0, 1] (tile 1001), "off" never (such UVs get an atlas).
         base_roughness: Roughness of the dry surface, in [0, 1]; the roughness map goes from it
             to a wet film's (``flowtex.baker.WET_ROUGHNESS``) as the wetness goes from 0 to 1.
+        wettability: A greyscale image in the bake UVs, like an obstacle mask: how wettable
+            the substrate is at each texel, white 1 (fully) to black 0 (not at all). It scales
+            every fluid's adhesion there and draws the fluid towards more wettable texels
+            (flowtex/adhesion.py); None is wettable everywhere. It needs a fluid with an
+            adhesion above 0.
         base_texture: The asset's colour texture, in its own UVs, that the ``composite`` map
             lays the dye over, in place of every material's; None takes the materials' own
             (an OBJ without a material file has none).
@@ -265,6 +274,7 @@ class Scene:
     normal_convention: Literal["opengl", "directx"] = _declare(Choice(NORMAL_CONVENTIONS), "opengl")
     base_roughness: float = _declare(Real(0.0, 1.0), 0.5)
     base_texture: Path | None = _declare(Maybe(ImageFile()), None)
+    wettability: Path | None = _declare(Maybe(ImageFile()), None)
     udim: Literal["auto", "on", "off"] = _declare(Choice(UDIM_MODES), "auto")
 
     def udim_request(self) -> bool | None:
@@ -298,3 +308,6 @@ class Scene:
                 raise _Invalid(("fluids", i, "name"), f"is already the name of fluids[{seen[fluid.name]}]; "
                                "give each fluid its own name (it names the fluid's mask images)", fluid.name)
             seen[fluid.name] = i
+        if self.wettability is not None and not any(fluid.adhesion for fluid in self.fluids):
+            raise _Invalid(("wettability",), "steers nothing: no fluid has an adhesion above 0; give the fluids "
+                           "an adhesion (e.g. adhesion = 5.0) or leave the map out", self.wettability)

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
+from flowtex.adhesion import Adhesion
 from flowtex.drips import Drips
 from flowtex.errors import FlowtexError
 from flowtex.obstacles import Obstacles
@@ -333,8 +334,10 @@ class Simulation:
 
 
 def _surface_forces(surface: Surface, particles: ParticleModel, scene: Scene) -> list[SurfaceForce]:
-    """The forces beyond pressure and viscosity that the scene uses; each builds itself or is None."""
-    return []
+    """The forces beyond pressure and viscosity that the scene uses; each builds itself or is None.
+    Adhesion comes last: its retention cancels or brakes the sum of every other force."""
+    forces = [Adhesion.build(surface, particles, scene)]
+    return [force for force in forces if force is not None]
 
 
 def _make_solver(surface: Surface, particles: ParticleModel, scene: Scene, obstacles: Obstacles | None) -> Solver:

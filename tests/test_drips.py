@@ -139,14 +139,17 @@ def folded_sheet() -> MeshData:
 @pytest.mark.parametrize("speed, flies", [(3.0, True), (0.6, False)])
 def test_a_film_running_over_a_sharp_edge_flies_off_when_its_turn_needs_more_than_adhesion(speed, flies):
     """Over the fold's 90-degree edge the path turns by pi/2 within h, which needs |v|^2 (pi/2) / h
-    towards the surface; with h = 0.1 units and adhesion 20 m/s^2 (30 units/s^2 at 1.5 units to
-    the metre), the critical speed is 1.38 units/s: 3 flies off, 0.6 goes round the edge."""
+    towards the surface; with h = 0.1 units and adhesion 8 m/s^2 (13.9 units/s^2 at 1.73 units
+    to the metre), the critical speed is 0.94 units/s. Started 0.01 units before the edge, the
+    adhesion's retention along the surface (flowtex/adhesion.py) slows a film to
+    sqrt(v^2 - 2 a 0.01): 3 arrives at 2.95 and flies off, 0.6 at 0.29 goes round the edge and,
+    held less than gravity pulls (8 < 9.81), runs down the side."""
     mesh = folded_sheet()
     surface = Surface.from_mesh(mesh, device="cpu")
-    scene = Scene(fluids=[Fluid(name="paint", adhesion=20.0, drag=0.0)], particle_count=1)
+    scene = Scene(fluids=[Fluid(name="paint", adhesion=8.0, drag=0.0)], particle_count=1)
     flat = rectangle(2.0, 1.0, 8, 4)
     corners = flat.points[flat.faces][:, :, :2]
-    start = np.array([-0.1, 0.0])
+    start = np.array([-0.01, 0.0])
     edges = np.stack([corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]], axis=2)
     coefficients = np.linalg.solve(edges, start - corners[:, 0])
     bary = np.column_stack([1.0 - coefficients.sum(axis=1), coefficients])
