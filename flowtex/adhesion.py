@@ -54,8 +54,8 @@ in the smooth surface's tangent plane, then the drag. This pass runs last of the
 forces and picks the retention a_r, |a_r| <= a_hold, that brings the predicted velocity
 v* = v + dt (a + a_w + g)_t nearest zero (Moreau, "Unilateral contact and dry friction in
 finite freedom dynamics", 1988: dry friction as a projection in each step): a_r = -v* / dt
-where |v*| <= dt a_hold (stuck: the drive is cancelled exactly, and a resting particle stays
-at rest), else a_r = -a_hold v* / |v*| (sliding: it removes dt a_hold of speed, less than
+where |v*| <= dt a_hold (stuck: the drive is cancelled to round-off, and a resting particle
+stays at rest), else a_r = -a_hold v* / |v*| (sliding: it removes dt a_hold of speed, less than
 |v*|, so it never turns the velocity back). A step of no length (the simulation's first
 evaluation) gives the static force of a resting particle, -a_t clipped to a_hold, or the
 kinetic one of a moving particle.
