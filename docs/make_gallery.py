@@ -21,6 +21,8 @@ them. Into the output folder (``docs/images/gallery/`` by default) go, per sampl
 
 - ``<name>.png``: the last frame's stain map on the model from three sides, and the stain texture
   itself over a checkerboard;
+- ``<name>_frames.png``: the stain map on the model from one side at five frames spread over the
+  sequence, each labelled with its time;
 - ``<name>.gif``: the colour map over the frames from one side (kept under ``GIF_MAX_BYTES``);
 - ``<name>.json``: what was baked (mesh, frames, resolution, particles, wall time) and the
   description, from which the gallery section of docs/GUIDE.md is rewritten.
@@ -64,6 +66,7 @@ VIEW_SIZE = {False: 384, True: 192}
 GIF_SIZE = {False: 256, True: 160}
 GIF_MAX_FRAMES = {False: 36, True: 12}
 GIF_MAX_BYTES = 1_400_000
+STRIP_FRAMES = 5
 """Sizes [pixels] of each view in the strip and of the animation, by --quick, and the limits that keep
 the animation small: frames shown (evenly spread over the sequence, first and last included) and bytes
 (the animation is remade smaller until it fits)."""
@@ -184,6 +187,19 @@ def strip(renderer, stain: np.ndarray, size: int, title: str, frame_text: str) -
     return sheet
 
 
+def frame_strip(renderer, folder: Path, frames: int, fps: float, size: int) -> Image.Image:
+    """The stain map on the model from the first view at STRIP_FRAMES frames spread over the
+    sequence, side by side, each labelled with its time: how the paint ran, thinned and dried."""
+    shown = spread(frames, STRIP_FRAMES)
+    view = renderer.cast(size, size, *VIEWS[0])
+    sheet = Image.new("RGB", (len(shown) * size, size))
+    text_size = max(10, size // 24)
+    for k, frame in enumerate(shown):
+        sheet.paste(Image.fromarray(renderer.shade(view, read_frame(folder, "stain", frame), BACKGROUND)), (k * size, 0))
+        label(sheet, (k * size + 8, size - text_size - 10), f"{(frame - 1) / fps:.2f} s", text_size)
+    return sheet
+
+
 def spread(count: int, most: int) -> list[int]:
     """At most ``most`` frame numbers of 1..count, evenly spread, first and last included."""
     return sorted({int(round(x)) for x in np.linspace(1, count, min(most, count))})
@@ -236,7 +252,9 @@ def make(sample: Sample, out: Path, *, quick: bool, device: str, gif: bool) -> d
         out.mkdir(parents=True, exist_ok=True)
         png = out / f"{sample.name}.png"
         picture.save(png, optimize=True)
-        written = [png]
+        frames_png = out / f"{sample.name}_frames.png"
+        frame_strip(renderer, folder, last, scene.fps, VIEW_SIZE[quick]).save(frames_png, optimize=True)
+        written = [png, frames_png]
         gif_path = out / f"{sample.name}.gif"
         if gif:
             animation(renderer, folder, last, scene.fps, GIF_SIZE[quick], GIF_MAX_FRAMES[quick], gif_path)
@@ -259,6 +277,7 @@ def make(sample: Sample, out: Path, *, quick: bool, device: str, gif: bool) -> d
         "total_s": round(time.perf_counter() - started, 1),
         "errors": report["errors"],
         "png": png.name,
+        "frames_png": frames_png.name,
         "gif": gif_path.name if gif else None,
     }
     info_path = out / f"{sample.name}.json"
@@ -278,6 +297,8 @@ def gallery_section(out: Path) -> str:
         rel = (out / sample.name).relative_to(HERE).as_posix()
         lines += [f"### {sample.name}", "", sample.description or info.get("description", ""), "",
                   f"![{sample.name}: three views of the stain map on the model, and the stain texture]({rel}.png)", ""]
+        if info.get("frames_png"):
+            lines += [f"![{sample.name}: the stain map on the model over the sequence]({rel}_frames.png)", ""]
         made = (f"`samples/{sample.name}.toml` on `{info['mesh']}`: {info['frames']} frames at {info['fps']:g} fps, "
                 f"{info['resolution']}x{info['resolution']} texels, {info['particles']} particles "
                 f"({', '.join(info['fluids'])}); baked in {info['bake_s']} s on {info['device']}"

@@ -61,6 +61,13 @@ def test_make_gallery_quick_writes_a_picture_with_the_model_on_it(tmp_path):
     red = (views[..., 0] > 120) & (views[..., 1] < 80) & (views[..., 2] < 80)
     blue = (views[..., 2] > 120) & (views[..., 0] < 80)
     assert red.sum() > 100 and blue.sum() > 100
+    # the strip of frames: five views from one side, the paint further down in the last than in the first
+    frames = np.asarray(Image.open(tmp_path / "two_paints_frames.png").convert("RGB")).astype(int)
+    assert frames.shape[1] == 5 * frames.shape[0]
+    size = frames.shape[0]
+    painted = [(np.abs(frames[:, k * size:(k + 1) * size] - BACKGROUND_8BIT).max(axis=2) > 8)
+               & (frames[:, k * size:(k + 1) * size].std(axis=2) > 30) for k in range(5)]
+    assert painted[-1].sum() > 1.2 * painted[0].sum()
     gif = tmp_path / "two_paints.gif"
     assert gif.is_file() and gif.stat().st_size < 1_500_000
     with Image.open(gif) as animation:
