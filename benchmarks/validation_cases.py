@@ -1,7 +1,7 @@
 """Every validation case for both solvers at study sizes: errors, steps and wall time (issue 5).
 
     python benchmarks/validation_cases.py [--device cpu|cuda] [--out DIR] [--quick]
-                                          [--cases NAME,...] [--particles 2000,8000] [--field-resolutions 256,512]
+                                          [--cases NAME,...] [--particles 2000,8000] [--field-resolutions auto,256,512]
 
 Runs ``flowtex.study.run_study`` on each case of ``flowtex.validation.CASES`` (docs/ACCURACY.md,
 "Validation cases") over both solvers, the particle counts and, for the field solver, the field
@@ -86,7 +86,7 @@ def main() -> int:
                         help="the cases to run, comma-separated")
     parser.add_argument("--particles", type=comma_list(int), default=PARTICLES,
                         help="particle counts, comma-separated (--quick: 1000)")
-    parser.add_argument("--field-resolutions", type=comma_list(int),
+    parser.add_argument("--field-resolutions", type=comma_list(lambda text: "auto" if text == "auto" else int(text)),
                         default=FIELD_RESOLUTIONS, help="the field solver's resolutions (--quick: 256)")
     args = parser.parse_args()
     unknown = set(args.cases) - set(CASES)

@@ -259,7 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help=f"solvers to run (default {_listed(grid.solvers)})")
     study.add_argument("--particles", type=comma_list(_positive_int), default=grid.particle_counts,
                        help=f"particle counts (default {_listed(grid.particle_counts)})")
-    study.add_argument("--field-resolutions", type=comma_list(_positive_int), default=grid.field_resolutions,
+    study.add_argument("--field-resolutions", type=comma_list(_auto_or_int), default=grid.field_resolutions,
                        help=f"field map sizes of the field solver (default {_listed(grid.field_resolutions)})")
     study.add_argument("--time-step-factors", type=comma_list(_time_step_factor), default=grid.time_step_factors,
                        help=f"fractions of the stable time step (default {_listed(grid.time_step_factors)})")

@@ -52,7 +52,7 @@ class Settings:
 
     solver: str = "neighbor"          # "neighbor" | "field"
     particle_count: int = 2000
-    field_resolution: int = 256
+    field_resolution: int | str = 256  # a size, or "auto": the scene's own choice from the kernel
     time_step_factor: float = 1.0     # scales the stable time step Simulation plans (1 = default)
 
 
@@ -83,7 +83,7 @@ class StudyGrid:
 
     solvers: tuple[str, ...] = ("neighbor", "field")
     particle_counts: tuple[int, ...] = (1000, 2000)
-    field_resolutions: tuple[int, ...] = (128, 256)
+    field_resolutions: tuple[int | str, ...] = (128, 256)
     time_step_factors: tuple[float, ...] = (1.0,)
 
     def validate(self) -> None:
@@ -97,8 +97,9 @@ class StudyGrid:
         if min(self.particle_counts) < 1:
             raise FlowtexError("study: particle counts must be positive whole numbers")
         # the scene's own ranges: every run of the study is a scene
-        if not all(FIELD_RESOLUTION.low <= r <= FIELD_RESOLUTION.high for r in self.field_resolutions):
-            raise FlowtexError(f"study: field resolutions must be {FIELD_RESOLUTION.range}")
+        if not all(r == "auto" or (isinstance(r, int) and FIELD_RESOLUTION.low <= r <= FIELD_RESOLUTION.high)
+                   for r in self.field_resolutions):
+            raise FlowtexError(f"study: field resolutions must be {FIELD_RESOLUTION.range}, or auto")
         if not all(TIME_STEP_FACTOR.contains(f) for f in self.time_step_factors):
             raise FlowtexError(f"study: time-step factors must be {TIME_STEP_FACTOR.range} (a multiple of the stable step)")
 
@@ -113,7 +114,7 @@ class StudyGrid:
     def scene_reference(self) -> Settings:
         """The exact neighbour solver at half the grid's finest spacing and its smallest time step."""
         return Settings(solver="neighbor", particle_count=REFERENCE_PARTICLE_FACTOR * max(self.particle_counts),
-                        field_resolution=max(self.field_resolutions), time_step_factor=min(self.time_step_factors))
+                        field_resolution=self.field_resolutions[0], time_step_factor=min(self.time_step_factors))
 
 
 @dataclass
@@ -176,7 +177,9 @@ def observed_orders(results: Sequence[CaseResult]) -> list[dict]:
         "particle spacing": (usable, lambda s: s.particle_count ** -0.5,
                              lambda s: {"solver": s.solver, "time_step_factor": s.time_step_factor,
                                         **({"field_resolution": s.field_resolution} if s.solver == "field" else {})}),
-        "field texel size": ([r for r in usable if r.settings.solver == "field"], lambda s: 1.0 / s.field_resolution,
+        # "auto" follows the particle count, so only explicit sizes make a series in the texel
+        "field texel size": ([r for r in usable if r.settings.solver == "field" and r.settings.field_resolution != "auto"],
+                             lambda s: 1.0 / s.field_resolution,
                              lambda s: {"solver": s.solver, "particle_count": s.particle_count,
                                         "time_step_factor": s.time_step_factor}),
     }

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from flowtex.solvers.field_grid import AUTO_VISCOUS_KERNEL_TEXELS
 from flowtex.study import CaseResult, Settings
 from flowtex.validation import CASES, poiseuille_velocity, torus_geodesics
 
@@ -24,7 +25,7 @@ FIELD_RESOLUTION = 128
 
 @functools.cache
 def run(name: str, device: str, *, solver: str = "neighbor", count: int = SMALL, time_step_factor: float = 1.0,
-        field_resolution: int = 256) -> CaseResult:
+        field_resolution: int | str = 256) -> CaseResult:
     return CASES[name](Settings(solver=solver, particle_count=count, field_resolution=field_resolution,
                                 time_step_factor=time_step_factor), device)
 
@@ -100,6 +101,16 @@ def test_exact_solver_never_reads_the_uv_map(device):
     uniform, stretched = run("poiseuille_uniform", device), run("poiseuille_stretched", device)
 
     assert uniform.errors == stretched.errors
+
+
+def test_field_solver_at_auto_resolution_meets_poiseuilles_profile_on_both_maps(device):
+    # "auto" gives a viscous scene kernels of 16 texels (AUTO_VISCOUS_KERNEL_TEXELS), where the
+    # channel's velocity is within 1% of the analytic on both UV maps (issue 16's target;
+    # docs/ACCURACY.md has the measured numbers)
+    for name in ("poiseuille_uniform", "poiseuille_stretched"):
+        result = run(name, device, solver="field", field_resolution="auto")
+        assert result.details["field_kernel_texels"] >= AUTO_VISCOUS_KERNEL_TEXELS
+        assert result.errors["velocity_l2"] < 0.01
 
 
 def test_stretched_uv_map_gives_the_field_solver_the_same_profile_in_world_units(device):
