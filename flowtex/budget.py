@@ -64,6 +64,9 @@ make it, and the k-d tree of the Poisson-disk pass (about 100 measured)."""
 
 # Per texel: the image has T = resolution^2 texels, the UV islands cover K of them.
 
+MAX_TEXELS = 2**31 - 1
+"""Texels one bake's texel map can number (int32 indices, texels.py); UDIM tiles stack into one map."""
+
 TEXEL_MAP_BYTES = 4 + 12
 """texel_face int32 and texel_bary wp.vec3 per image texel (texels.py), and covered, int32 per covered texel."""
 
@@ -288,11 +291,20 @@ def check_memory(scene: Scene, face_count: int, device=None, *, covered_fraction
         The estimate, as :func:`estimate_bake_memory` gives it.
 
     Raises:
-        FlowtexError: The device's or the host's share of the estimate exceeds what it has free,
+        FlowtexError: The texels of all tiles together are more than int32 numbers, or the
+            device's or the host's share of the estimate exceeds what it has free,
             naming the largest part and what to lower, e.g. ``resolution 32768 needs about 222 GiB
             for the texel maps (222 GiB in all) but the cpu has 23 GiB free; lower --resolution ...``.
     """
     device = resolve_device(device)
+    texels = int(scene.resolution) ** 2 * int(tiles)
+    if texels > MAX_TEXELS:
+        # the tiles stack into one texel map, numbered in int32 (texels.py): the scene's resolution
+        # limit keeps one tile below it, not many
+        largest = 2 ** int(math.log2(math.isqrt(MAX_TEXELS // int(tiles))))
+        raise FlowtexError(f"resolution {scene.resolution} on {tiles} UDIM tiles is {texels:.3g} texels, more than "
+                           f"the {MAX_TEXELS + 1:.3g} one bake can number; lower --resolution to {largest} or "
+                           "bake the tiles in groups (a mesh each)")
     estimate = estimate_bake_memory(scene, face_count, covered_fraction=covered_fraction, tiles=tiles)
     if device.is_cpu:
         pools = [(f"the {device.alias}", estimate, host_available_memory())]

@@ -164,6 +164,28 @@ def test_the_memory_estimate_counts_every_tile():
     assert three["particle_state"] == one["particle_state"]
 
 
+@pytest.mark.parametrize("resolution", [4096, 8192])
+def test_large_tiles_are_estimated_as_all_tiles_together_and_refused_up_front(monkeypatch, resolution):
+    # the tiles stack into one texel map and one frame buffer, so a tiled bake holds every tile at once
+    from flowtex import budget
+    from flowtex.errors import FlowtexError
+
+    scene = Scene(resolution=resolution, maps=("color", "stain", "wetness", "normal", "height"))
+    one = sum(estimate_bake_memory(scene, 1000).values())
+    six = sum(estimate_bake_memory(scene, 1000, tiles=6).values())
+    particles = estimate_bake_memory(scene, 1000)["particle_state"]
+    assert six - particles == pytest.approx(6 * (one - particles), rel=0.01)
+    monkeypatch.setattr(budget, "host_available_memory", lambda: 2 * one)
+    budget.check_memory(scene, 1000, "cpu", tiles=1)
+    with pytest.raises(FlowtexError, match=rf"^resolution {resolution} on 6 UDIM tiles needs about .* lower --resolution"):
+        budget.check_memory(scene, 1000, "cpu", tiles=6)
+    # more texels than int32 numbers: refused before any estimate, whatever the memory
+    monkeypatch.setattr(budget, "host_available_memory", lambda: 2**60)
+    too_many = 2**31 // resolution**2 + 1
+    with pytest.raises(FlowtexError, match=rf"^resolution {resolution} on {too_many} UDIM tiles is .* lower --resolution to"):
+        budget.check_memory(scene, 1000, "cpu", tiles=too_many)
+
+
 def test_udim_options_set_the_scene():
     from flowtex.cli import build_parser, scene_from_args
 
