@@ -408,11 +408,7 @@ def bake(
     result = BakeResult(out_dir=out_dir, files=list(writer.written), report=report, mesh=mesh, scene=scene)
     if usd or usdz:
         result.stage = result.export_usd(file_format=usd_format, usdz=usdz)
-    if previews and mesh.udim is not None:
-        if notes:
-            notes(f"{out_dir}: no previews: previews of a bake on UDIM tiles are not built yet "
-                  "(--no-udim bakes an atlas)")
-    elif previews:
+    if previews:
         result.previews = result.render_previews(device=device.alias)
     return result
 

@@ -460,11 +460,10 @@ def run_batch_command(args: argparse.Namespace) -> int:
 
 def run_preview(args: argparse.Namespace) -> int:
     _quiet_warp(args.debug)
-    from flowtex.mesh_io import load_mesh
     from flowtex.preview import render_previews
 
-    mesh = load_mesh(args.mesh) if args.mesh else None
-    for path in render_previews(args.out_dir, mesh=mesh, views=args.views, size=args.size, device=args.device):
+    # a file, read as the bake read it (on its UDIM tiles or not)
+    for path in render_previews(args.out_dir, mesh=args.mesh, views=args.views, size=args.size, device=args.device):
         if not args.quiet:
             print(path)
     return 0

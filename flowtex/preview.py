@@ -22,6 +22,12 @@ its rays once and shades them again for every frame.
 
 The model wears the ``composite`` map where the bake wrote one, else the ``color`` map laid over the
 mesh's own colours here.
+
+A bake on UDIM tiles previews as one asset: the model wears every tile at once (each face samples
+its own tile's image, clamped to that tile, as a renderer reading ``<UDIM>`` does), and each frame of
+the contact sheet lays the tiles out as a UV editor shows them, u to the right and v up, tile
+1001 at the lower left, each tile labelled with its number (an empty place where a row skips a
+tile).
 """
 
 from __future__ import annotations
@@ -37,10 +43,11 @@ from PIL import Image, ImageDraw
 
 from flowtex.baker import sample_bilinear_wrapped
 from flowtex.errors import FlowtexError
-from flowtex.images import linear_to_srgb8, srgb_to_linear, to_8bit, write_atomically, write_png
+from flowtex.images import image_file_name, linear_to_srgb8, srgb_to_linear, to_8bit, write_atomically, write_png
 from flowtex.mesh_io import MeshData, load_mesh
 from flowtex.output_folder import record_files
 from flowtex.tangents import corner_normals, corner_tangent_frames
+from flowtex.udim import tile_origin
 
 FIELD_OF_VIEW_DEG = 35.0
 """Angle the camera sees across the image's shorter side."""
@@ -78,12 +85,16 @@ ANIMATION_MAX_SIZE = 256
 spread over the sequence) and the animation's width and height [pixels]."""
 
 THUMBNAIL_MAX_SIZE = 128
+TILED_THUMBNAIL_MAX_SIZE = 512
 SHEET_GAP = 4
+TILE_GAP = 1
 SHEET_BACKGROUND = (40, 40, 44)
 CHECKER = ((96, 96, 96), (128, 128, 128))
 CHECKER_TILE = 8
-"""Contact sheet layout: thumbnail size and gap [pixels], backdrop colour, and the checkerboard
-(two 8-bit sRGB greys, squares of CHECKER_TILE pixels) that shows through where there is no fluid."""
+"""Contact sheet layout: thumbnail size (one frame's tiles together at most TILED_THUMBNAIL_MAX_SIZE
+across, each tile at most THUMBNAIL_MAX_SIZE) and gaps between frames and between tiles [pixels],
+backdrop colour, and the checkerboard (two 8-bit sRGB greys, squares of CHECKER_TILE pixels) that
+shows through where there is no fluid."""
 
 # 8-bit sRGB to linear light, one lookup per texel instead of the power law.
 _LINEAR_OF_SRGB8 = srgb_to_linear(np.arange(256) / 255.0).astype(np.float32)
@@ -138,7 +149,9 @@ class View:
         samples: Rays per pixel along each axis.
         hit: Flat index of each sample that hit the mesh into the (height * samples,
             width * samples) sample grid, shape (N,), int64.
-        bake_uv: Bake UV at each hit, shape (N, 2), float32.
+        bake_uv: Bake UV at each hit, shape (N, 2), float32; on UDIM tiles within the hit's tile.
+        tile: Which of the bake's images each hit reads, shape (N,), int64: the index of its UDIM
+            tile in ``mesh.udim.tiles``, 0 without tiles.
         base: The mesh's own colour at each hit, linear RGB, shape (N, 3), float32.
         light: Ambient plus key light reaching each hit, shape (N, 1), float32.
         highlight: Linear radiance of the key light's highlight at each hit, shape (N, 1), float32.
@@ -153,6 +166,7 @@ class View:
     samples: int
     hit: np.ndarray
     bake_uv: np.ndarray
+    tile: np.ndarray
     base: np.ndarray
     light: np.ndarray
     highlight: np.ndarray
@@ -269,12 +283,18 @@ class Renderer:
         light, highlight = _key_light(normal, to_light, direction)
 
         bake_uv = np.einsum("nk,nkd->nd", bary, self.mesh.face_uvs[face])
+        tile = np.zeros(len(face), np.int64)
+        if self.mesh.udim is not None:
+            tile = self.mesh.udim.face_block[face]
+            origins = np.array([tile_origin(number) for number in self.mesh.udim.tiles], np.float64)
+            bake_uv = bake_uv - origins[tile]
         return View(
             width=width,
             height=height,
             samples=samples,
             hit=hit,
             bake_uv=bake_uv.astype(np.float32),
+            tile=tile,
             base=self._base_colors(face, bary),
             light=light,
             highlight=highlight,
@@ -285,18 +305,19 @@ class Renderer:
             to_light=to_light,
         )
 
-    def shade(self, view: View, texture: np.ndarray | None, background=BACKGROUND,
-              normal_map: np.ndarray | None = None) -> np.ndarray:
+    def shade(self, view: View, texture: np.ndarray | list[np.ndarray] | None, background=BACKGROUND,
+              normal_map: np.ndarray | list[np.ndarray] | None = None) -> np.ndarray:
         """The image of ``view`` with ``texture`` laid over the mesh's own colours.
 
         Args:
             view: What the camera's rays hit, from :meth:`cast`.
             texture: An image in the bake UVs, shape (h, w, 3) or (h, w, 4), uint8, sRGB; RGBA is
-                laid over the mesh's own colour by its alpha. None shows the mesh's own colour.
+                laid over the mesh's own colour by its alpha. None shows the mesh's own colour. On
+                UDIM tiles a list of images, one per tile in ``mesh.udim.tiles``' order.
             background: sRGB colour, each channel in [0, 1], where no ray hits the mesh.
             normal_map: A baked tangent-space normal map in the bake UVs (OpenGL convention), shape
                 (h, w, 3), its values in [0, 1] (0.5 + 0.5 n); the light falls on the normals it
-                holds. None lights the mesh's own normals.
+                holds. None lights the mesh's own normals. A list of them on UDIM tiles.
 
         Returns:
             The render, shape (height, width, 3), uint8, sRGB.
@@ -306,7 +327,7 @@ class Renderer:
         radiance[:] = srgb_to_linear(np.asarray(background, dtype=np.float32))
         albedo = view.base
         if texture is not None:
-            dye = _sample_bilinear_clamped(_premultiplied_linear(texture), view.bake_uv)
+            dye = self._sample(view, [_premultiplied_linear(image) for image in self._per_tile(texture)])
             albedo = dye[:, :3] + view.base * (1.0 - dye[:, 3:])
         light, highlight = view.light, view.highlight
         if normal_map is not None:
@@ -329,9 +350,28 @@ class Renderer:
         normal = np.einsum("nk,nkc->nc", bary, corner_normal[face])
         tangent = np.einsum("nk,nkc->nc", bary, corner_tangent[face])
         bitangent = sign[face, None] * np.cross(normal, tangent)
-        x = 2.0 * _sample_bilinear_clamped(np.asarray(normal_map, dtype=np.float32), view.bake_uv) - 1.0
+        x = 2.0 * self._sample(view, [np.asarray(image, dtype=np.float32) for image in self._per_tile(normal_map)]) - 1.0
         mapped = x[:, :1] * tangent + x[:, 1:2] * bitangent + x[:, 2:3] * normal
         return mapped * view.facing[:, None]
+
+    def _per_tile(self, images: np.ndarray | list[np.ndarray]) -> list[np.ndarray]:
+        """``images`` as one image per tile of the mesh (one in all without tiles)."""
+        images = [images] if isinstance(images, np.ndarray) else list(images)
+        tiles = 1 if self.mesh.udim is None else len(self.mesh.udim.tiles)
+        if len(images) != tiles:
+            raise ValueError(f"{len(images)} images given for a mesh on {tiles} UDIM tiles; pass one per tile")
+        return images
+
+    @staticmethod
+    def _sample(view: View, images: list[np.ndarray]) -> np.ndarray:
+        """Bilinear samples of each hit's own tile's image, clamped to that tile, shape (N, C)."""
+        if len(images) == 1:
+            return _sample_bilinear_clamped(images[0], view.bake_uv)
+        samples = np.empty((len(view.tile), images[0].shape[-1]), dtype=np.float32)
+        for index, image in enumerate(images):
+            here = np.flatnonzero(view.tile == index)
+            samples[here] = _sample_bilinear_clamped(image, view.bake_uv[here])
+        return samples
 
     def _base_colors(self, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
         """The mesh's own colour at the hits, linear RGB, shape (N, 3), float32: material colour times texture."""
@@ -391,7 +431,7 @@ def render_view(
 
 def render_previews(
     out_dir: str | Path,
-    mesh: MeshData | None = None,
+    mesh: MeshData | str | Path | None = None,
     *,
     views: int = 4,
     size: int = 512,
@@ -401,8 +441,9 @@ def render_previews(
 
     Args:
         out_dir: The bake's output folder, with its ``report.json`` and frames.
-        mesh: The mesh the bake was made on; None loads the file the report names. A generated
-            mesh (such as ``uv_sphere()``) has no file and must be passed.
+        mesh: The mesh the bake was made on, or its file; None loads the file the report names. A
+            generated mesh (such as ``uv_sphere()``) has no file and must be passed. A file is read
+            with UDIM tiles where the bake had them.
         views: Number of still previews, at angles evenly spaced around the model, looking down
             on it (pitch ``DEFAULT_PITCH_DEG``) and up at it by turns.
         size: Width and height of the still previews [pixels]; the animation is at most
@@ -414,23 +455,29 @@ def render_previews(
 
     Raises:
         FlowtexError: The folder has no report or no colour frames, or the mesh can't be found or
-            isn't the one baked.
+            isn't the one baked (its faces or its UDIM tiles differ).
     """
     out_dir = Path(out_dir)
     report = _read_report(out_dir)
-    if report.get("mesh", {}).get("udim_tiles"):
-        raise FlowtexError(f"{out_dir}: previews of a bake on UDIM tiles are not built yet; "
-                           "bake with --no-udim for an atlas that previews can show")
+    baked_tiles = report.get("mesh", {}).get("udim_tiles")
     if mesh is None:
         mesh = _load_baked_mesh(report, out_dir)
+    elif not isinstance(mesh, MeshData):
+        mesh = load_mesh(mesh, udim=bool(baked_tiles))
     baked_face_count = report.get("mesh", {}).get("face_count")
     if baked_face_count is not None and baked_face_count != len(mesh.faces):
         raise FlowtexError(
             f"{out_dir}: was baked on a mesh with {baked_face_count} faces, but the mesh given has "
             f"{len(mesh.faces)}; pass the mesh the bake was made on"
         )
+    tiles = list(mesh.udim.tiles) if mesh.udim is not None else None
+    if (baked_tiles or None) != tiles:
+        raise FlowtexError(
+            f"{out_dir}: was baked on {_tiles_phrase(baked_tiles)}, but the mesh given lies on "
+            f"{_tiles_phrase(tiles)}; pass the mesh as the bake read it (load_mesh(..., udim={bool(baked_tiles)}))"
+        )
     scene = report.get("scene", {})
-    frames = {name: _frames_on_disk(out_dir, name, scene.get("frames", 0)) for name in ("composite", "color")}
+    frames = {name: _frames_on_disk(out_dir, name, scene.get("frames", 0), tiles) for name in ("composite", "color")}
     model_map = "composite" if frames["composite"] else "color"
     sheet_map = "color" if frames["color"] else "composite"
     if not frames[model_map]:
@@ -438,8 +485,8 @@ def render_previews(
 
     renderer = Renderer(mesh, device=device)
     written = []
-    last_frame = _read_frame(out_dir, model_map, frames[model_map][-1])
-    normal_map = _read_normal_map(out_dir, report, frames[model_map][-1])
+    last_frame = _read_frame(out_dir, model_map, frames[model_map][-1], tiles)
+    normal_map = _read_normal_map(out_dir, report, frames[model_map][-1], tiles)
     for k in range(views):
         pitch = DEFAULT_PITCH_DEG if k % 2 == 0 else -DEFAULT_PITCH_DEG
         view = renderer.cast(size, size, DEFAULT_YAW_DEG + 360.0 * k / views, pitch)
@@ -450,7 +497,7 @@ def render_previews(
     shown = _spread(frames[model_map], ANIMATION_MAX_FRAMES)
     animation_size = min(size, ANIMATION_MAX_SIZE)
     view = renderer.cast(animation_size, animation_size, DEFAULT_YAW_DEG, DEFAULT_PITCH_DEG)
-    renders = [renderer.shade(view, _read_frame(out_dir, model_map, frame)) for frame in shown]
+    renders = [renderer.shade(view, _read_frame(out_dir, model_map, frame, tiles)) for frame in shown]
     # the shown frames span the sequence, so together they last as long as it does
     frame_ms = 1000.0 / scene.get("fps", 24.0) * (shown[-1] - shown[0] + 1) / len(shown)
     path = out_dir / "preview.gif"
@@ -459,7 +506,8 @@ def render_previews(
 
     sheet_frames = _spread(frames[sheet_map], ANIMATION_MAX_FRAMES)
     path = out_dir / "contact_sheet.png"
-    write_png(path, _contact_sheet([_read_frame(out_dir, sheet_map, f) for f in sheet_frames], sheet_frames))
+    write_png(path, _contact_sheet([_read_frame(out_dir, sheet_map, f, tiles) for f in sheet_frames], sheet_frames,
+                                   tiles))
     written.append(path)
     # listed with the bake's files, so a bake that replaces this one removes them too
     record_files(out_dir, written)
@@ -558,26 +606,39 @@ def _load_baked_mesh(report: dict, out_dir: Path) -> MeshData:
             f"{out_dir}: the bake's mesh '{source}' is not a file (a generated mesh, or moved); "
             "pass the mesh the bake was made on"
         )
-    return load_mesh(source)
+    # as the bake read it: on its tiles, or (--no-udim, or no tiles) not
+    return load_mesh(source, udim=bool(report.get("mesh", {}).get("udim_tiles")))
 
 
-def _frame_path(out_dir: Path, name: str, frame: int) -> Path | None:
-    """The file of one frame of map ``name``, PNG or EXR; None when there is neither."""
-    for extension in ("png", "exr"):
-        path = out_dir / f"{name}.{frame:04d}.{extension}"
-        if path.is_file():
-            return path
-    return None
+def _tiles_phrase(tiles: list[int] | None) -> str:
+    return f"UDIM tiles {', '.join(map(str, tiles))}" if tiles else "no UDIM tiles"
 
 
-def _frames_on_disk(out_dir: Path, name: str, frame_count: int) -> list[int]:
+def _frame_paths(out_dir: Path, name: str, frame: int, tiles: list[int] | None) -> list[Path] | None:
+    """The files of one frame of map ``name``, PNG or EXR: one, or one per UDIM tile in ``tiles``;
+    None unless every one is there (a stopped bake may have written some of a frame's tiles)."""
+    paths = []
+    for tile in tiles or [None]:
+        found = (out_dir / image_file_name(name, frame, extension, tile) for extension in ("png", "exr"))
+        path = next((path for path in found if path.is_file()), None)
+        if path is None:
+            return None
+        paths.append(path)
+    return paths
+
+
+def _frames_on_disk(out_dir: Path, name: str, frame_count: int, tiles: list[int] | None) -> list[int]:
     """The frame numbers of map ``name`` in the folder, in order; a stopped bake has fewer than asked."""
-    return [frame for frame in range(1, frame_count + 1) if _frame_path(out_dir, name, frame) is not None]
+    return [frame for frame in range(1, frame_count + 1) if _frame_paths(out_dir, name, frame, tiles) is not None]
 
 
-def _read_frame(out_dir: Path, name: str, frame: int) -> np.ndarray:
-    """A colour map's frame as 8-bit sRGB (RGB or RGBA); an EXR's linear values are encoded to it."""
-    path = _frame_path(out_dir, name, frame)
+def _read_frame(out_dir: Path, name: str, frame: int, tiles: list[int] | None) -> list[np.ndarray]:
+    """A colour map's frame as 8-bit sRGB images (RGB or RGBA), one per tile (one without tiles)."""
+    return [_read_color_image(path) for path in _frame_paths(out_dir, name, frame, tiles)]
+
+
+def _read_color_image(path: Path) -> np.ndarray:
+    """A colour map's image as 8-bit sRGB (RGB or RGBA); an EXR's linear values are encoded to it."""
     if path.suffix == ".exr":
         import OpenEXR
 
@@ -591,15 +652,18 @@ def _read_frame(out_dir: Path, name: str, frame: int) -> np.ndarray:
         return np.asarray(image.convert("RGBA" if image.mode in ("RGBA", "LA", "P") else "RGB"))
 
 
-def _read_normal_map(out_dir: Path, report: dict, frame: int) -> np.ndarray | None:
-    """A frame's normal map in [0, 1], when the bake wrote one as an OpenGL-convention PNG; Pillow
-    reads a 16-bit colour PNG's high bytes, 8 bits of the normal, plenty to light a preview."""
+def _read_normal_map(out_dir: Path, report: dict, frame: int, tiles: list[int] | None) -> list[np.ndarray] | None:
+    """A frame's normal map in [0, 1], one image per tile, when the bake wrote one as OpenGL-convention
+    PNGs; Pillow reads a 16-bit colour PNG's high bytes, 8 bits of the normal, plenty to light a preview."""
     described = report.get("maps", {}).get("normal")
-    path = out_dir / f"normal.{frame:04d}.png"
-    if not described or described.get("normal_convention") != "opengl" or not path.is_file():
+    paths = _frame_paths(out_dir, "normal", frame, tiles)
+    if not described or described.get("normal_convention") != "opengl" or not paths or paths[0].suffix != ".png":
         return None
-    with Image.open(path) as image:
-        return np.asarray(image.convert("RGB"), dtype=np.float32) / np.float32(255.0)
+    images = []
+    for path in paths:
+        with Image.open(path) as image:
+            images.append(np.asarray(image.convert("RGB"), dtype=np.float32) / np.float32(255.0))
+    return images
 
 
 def _spread(frames: list[int], count: int) -> list[int]:
@@ -622,32 +686,45 @@ def _write_gif(path: Path, renders: list[np.ndarray], frame_ms: float) -> None:
     )
 
 
-def _contact_sheet(images: list[np.ndarray], frames: list[int]) -> np.ndarray:
+def _contact_sheet(images: list[list[np.ndarray]], frames: list[int], tiles: list[int] | None = None) -> np.ndarray:
     """Thumbnails of texture frames in a grid, numbered, over a checkerboard where they are transparent.
 
     Args:
-        images: Texture frames, each (h, w, 3) or (h, w, 4), uint8.
+        images: Texture frames, each a list of images (h, w, 3) or (h, w, 4), uint8: one, or one
+            per UDIM tile in ``tiles``.
         frames: The frame number of each.
+        tiles: The UDIM tiles' numbers; each frame's thumbnail then lays its tiles out as in UV
+            space (u to the right, v up), TILE_GAP pixels apart, each labelled with its number.
 
     Returns:
         The sheet, shape (rows * (t + gap) + gap, columns * (t + gap) + gap, 3), uint8, for
-        thumbnails t pixels across.
+        thumbnails t pixels across; the columns keep the sheet about square.
     """
-    height, width = images[0].shape[:2]
-    scale = min(1.0, THUMBNAIL_MAX_SIZE / max(width, height))
-    thumb_w, thumb_h = max(1, round(width * scale)), max(1, round(height * scale))
-    columns = math.ceil(math.sqrt(len(images)))
+    height, width = images[0][0].shape[:2]
+    places = [(0, 0)] if tiles is None else [tile_origin(tile) for tile in tiles]
+    low = np.min(places, axis=0)
+    places = [(u - low[0], v - low[1]) for u, v in places]
+    across, up = (max(place[i] for place in places) + 1 for i in (0, 1))
+    scale = min(1.0, THUMBNAIL_MAX_SIZE / max(width, height),
+                (TILED_THUMBNAIL_MAX_SIZE - (max(across, up) - 1) * TILE_GAP) / (max(across, up) * max(width, height)))
+    tile_w, tile_h = max(1, round(width * scale)), max(1, round(height * scale))
+    thumb_w, thumb_h = across * (tile_w + TILE_GAP) - TILE_GAP, up * (tile_h + TILE_GAP) - TILE_GAP
+    columns = max(1, math.ceil(math.sqrt(len(images) * thumb_h / thumb_w)))
     rows = math.ceil(len(images) / columns)
     sheet = Image.new("RGB", (columns * (thumb_w + SHEET_GAP) + SHEET_GAP, rows * (thumb_h + SHEET_GAP) + SHEET_GAP),
                       SHEET_BACKGROUND)
-    y, x = np.mgrid[0:thumb_h, 0:thumb_w]
+    y, x = np.mgrid[0:tile_h, 0:tile_w]
     checker = np.where((((x // CHECKER_TILE) + (y // CHECKER_TILE)) % 2 == 0)[..., None], *CHECKER).astype(np.uint8)
     checker = Image.fromarray(checker).convert("RGBA")
     draw = ImageDraw.Draw(sheet)
-    for k, (image, frame) in enumerate(zip(images, frames)):
-        thumbnail = Image.fromarray(image).convert("RGBA").resize((thumb_w, thumb_h), Image.Resampling.BOX)
+    for k, (frame_images, frame) in enumerate(zip(images, frames)):
         left = SHEET_GAP + (k % columns) * (thumb_w + SHEET_GAP)
         top = SHEET_GAP + (k // columns) * (thumb_h + SHEET_GAP)
-        sheet.paste(Image.alpha_composite(checker, thumbnail).convert("RGB"), (left, top))
+        for index, (image, (u, v)) in enumerate(zip(frame_images, places)):
+            thumbnail = Image.fromarray(image).convert("RGBA").resize((tile_w, tile_h), Image.Resampling.BOX)
+            tile_left, tile_top = left + u * (tile_w + TILE_GAP), top + (up - 1 - v) * (tile_h + TILE_GAP)
+            sheet.paste(Image.alpha_composite(checker, thumbnail).convert("RGB"), (tile_left, tile_top))
+            if tiles is not None:
+                draw.text((tile_left + 2, tile_top + tile_h - 11), str(tiles[index]), fill=(255, 255, 160))
         draw.text((left + 2, top + 1), str(frame), fill=(255, 255, 255))
     return np.asarray(sheet)

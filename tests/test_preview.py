@@ -200,3 +200,63 @@ def test_previews_of_an_exr_bake_match_those_of_a_png_bake(tmp_path):
         previews[file_format] = np.asarray(Image.open(out / "preview_0.png")).astype(int)
     assert (tmp_path / "exr" / "color.0002.exr").is_file()
     np.testing.assert_allclose(previews["exr"], previews["png"], atol=1)
+
+
+def tile_colour(rgb, size=16):
+    return np.broadcast_to(np.array([*rgb, 255], np.uint8), (size, size, 4)).copy()
+
+
+def test_on_udim_tiles_each_face_wears_its_own_tiles_image(tmp_path, device):
+    from test_udim import write_tiled_plane
+
+    # the plane's thirds (x in [0, 1], [1, 2], [2, 3]) lie on tiles 1001, 1002 and 1011
+    mesh = load_mesh(write_tiled_plane(tmp_path / "tiles.obj"))
+    assert mesh.udim.tiles == (1001, 1002, 1011)
+    textures = [tile_colour((255, 0, 0)), np.zeros((16, 16, 4), np.uint8), tile_colour((0, 0, 255))]
+    image = render_view(mesh, textures, width=SIZE, height=SIZE, yaw_deg=0.0, pitch_deg=90.0, device=device)
+    assert_red(pixels(image, 0.22, 0.5))
+    assert_grey(pixels(image, 0.5, 0.5))
+    blue = pixels(image, 0.78, 0.5)
+    assert (blue[:, 2] > 150).all() and (blue[:, :2] < 60).all(), blue
+    with pytest.raises(ValueError, match="one per tile"):
+        render_view(mesh, textures[0], width=8, height=8, device=device)
+
+
+def test_previews_of_a_udim_bake_wear_every_tile_and_lay_the_tiles_out_on_the_sheet(tmp_path, device):
+    from test_udim import dye_scene, write_tiled_plane
+
+    path = write_tiled_plane(tmp_path / "tiles.obj")
+    out = tmp_path / "out"
+    # the paint starts on the plane's third part, whose island is on tile 1011
+    bake(path, dye_scene(frames=3), out_dir=out, device="cpu")
+
+    written = render_previews(out, views=1, size=SIZE, device=device)
+
+    assert [p.name for p in written] == ["preview_0.png", "preview.gif", "contact_sheet.png"]
+    with Image.open(out / "contact_sheet.png") as sheet:
+        sheet = np.asarray(sheet.convert("RGB"))
+    # each frame: tiles 1001, 1002 in the lower row and 1011 above 1001, 32 texels each, 1 pixel
+    # apart; three frames in two columns of 65-pixel thumbnails, 4 pixels apart
+    assert sheet.shape == (2 * (65 + 4) + 4, 2 * (65 + 4) + 4, 3)
+    frame_1 = sheet[4:4 + 65, 4:4 + 65].astype(int)
+    upper_left, lower_left, upper_right = frame_1[:32, :32], frame_1[33:, :32], frame_1[:32, 33:]
+    red = lambda block: ((block[..., 0] > 150) & (block[..., 1] < 80)).mean()
+    assert red(upper_left) > 0.1 and red(lower_left) == 0
+    assert (upper_right == sheet[0, 0]).all(), "no tile 1012: the sheet's backdrop"
+    # the model render shows the dye on the third part of the plane (to the right, seen from the front)
+    with Image.open(out / "preview_0.png") as preview:
+        preview = np.asarray(preview.convert("RGB")).astype(int)
+    redness = preview[..., 0] - preview[..., 1]
+    columns = np.nonzero(redness > 80)[1]
+    assert len(columns) > 20 and columns.mean() > 0.6 * SIZE
+
+
+def test_previews_refuse_a_mesh_on_other_tiles_than_the_bakes(tmp_path, device):
+    from test_udim import dye_scene, write_tiled_plane
+
+    path = write_tiled_plane(tmp_path / "tiles.obj")
+    bake(path, dye_scene(frames=1), out_dir=tmp_path / "out", device="cpu")
+    with pytest.raises(FlowtexError, match="baked on UDIM tiles 1001, 1002, 1011, but the mesh given lies on no UDIM"):
+        render_previews(tmp_path / "out", mesh=load_mesh(path, udim=False), device=device)
+    # a file is read on the bake's tiles
+    assert len(render_previews(tmp_path / "out", mesh=path, views=1, size=16, device=device)) == 3
