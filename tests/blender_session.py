@@ -193,7 +193,8 @@ if USD_STAGE is not None:
     facts["usd_fps"] = scene.render.fps / scene.render.fps_base
     facts["usd_frame_range"] = [scene.frame_start, scene.frame_end]
 
-# maps the engine may write one day (height, normal, roughness, thickness): wired in where files exist
+# height, normal, roughness and thickness maps (the wetness images stand in for them) are wired
+# in where files exist; the report states the height's scale
 extra = WORK / "extra_maps"
 extra.mkdir()
 for source in out_dir.glob("*.png"):
@@ -201,8 +202,58 @@ for source in out_dir.glob("*.png"):
     if source.name.startswith("wetness."):
         for stem in ("height", "normal", "roughness", "thickness"):
             shutil.copy(source, extra / source.name.replace("wetness", stem))
+report = json.loads((out_dir / "report.json").read_text())
+report["maps"]["height"] = {"files": "height.####.png", "height_scale_m": 0.002}
+report["scene"]["meters_per_unit"] = 0.5
+(extra / "report.json").write_text(json.dumps(report))
 bpy.ops.mesh.primitive_plane_add(size=1.0, location=(5.0, 0.0, 0.0))
 bpy.ops.flowtex.import_bake(directory=str(extra))
-facts["extra_nodes"] = describe(bpy.context.active_object.active_material)
+extra_material = bpy.context.active_object.active_material
+facts["extra_nodes"] = describe(extra_material)
+displacement = extra_material.node_tree.nodes["flowtex displacement"]
+facts["displacement"] = {"scale": displacement.inputs["Scale"].default_value,
+                         "midlevel": displacement.inputs["Midlevel"].default_value, "space": displacement.space,
+                         "method": extra_material.displacement_method}
+bpy.ops.flowtex.import_bake(directory=str(extra))
+facts["extra_nodes_reimported"] = describe(extra_material)
+
+
+def tiled_image_facts(material):
+    found = {}
+    for node in material.node_tree.nodes:
+        if node.bl_idname == "ShaderNodeTexImage" and node.image is not None:
+            found[node.name] = {"source": node.image.source, "file": Path(node.image.filepath).name,
+                                "tiles": sorted(tile.number for tile in node.image.tiles),
+                                "colorspace": node.image.colorspace_settings.name, "alpha": node.image.alpha_mode}
+    return found
+
+
+# a bake on UDIM tiles written as EXR (the test bakes it): tiled images stepping with the frame
+udim = WORK / "udim"
+if udim.is_dir():
+    bpy.ops.object.select_all(action="DESELECT")
+    bpy.ops.wm.obj_import(filepath=str(WORK / "tiles.obj"))
+    tiled = bpy.context.selected_objects[0]
+    bpy.context.view_layer.objects.active = tiled
+    scene.frame_set(1)
+    bpy.ops.flowtex.import_bake(directory=str(udim))
+    tiled_material = tiled.active_material
+    facts["udim_nodes"] = describe(tiled_material)
+    facts["udim_images"] = {1: tiled_image_facts(tiled_material)}
+    facts["udim_frame_range"] = [scene.frame_start, scene.frame_end]
+    # the plane's thirds from above, orthographic: x in [0, 3], Blender y = -OBJ z in [-1, 0]
+    camera.location, camera.rotation_euler = (1.5, -0.5, 3.0), (0.0, 0.0, 0.0)
+    camera.data.ortho_scale = 3.0
+    scene.render.resolution_x, scene.render.resolution_y = 3 * 32, 32
+    for obj in scene.objects:
+        obj.hide_render = obj not in (tiled, camera)
+    udim_renders = {}
+    for frame in (1, scene.frame_end, scene.frame_end + 3):
+        scene.frame_set(frame)
+        facts["udim_images"][frame] = tiled_image_facts(tiled_material)
+        scene.render.filepath = str(WORK / f"udim_render_{frame}.png")
+        bpy.ops.render.render(write_still=True)
+        udim_renders[frame] = scene.render.filepath
+    facts["udim_renders"] = udim_renders
 
 (WORK / "session.json").write_text(json.dumps(facts, indent=1))

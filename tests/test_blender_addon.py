@@ -14,12 +14,15 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from flowtex.bake import bake
 from flowtex.mesh_io import write_obj
 from flowtex.primitives import uv_sphere
 
 ROOT = Path(__file__).resolve().parents[1]
 SESSION = Path(__file__).with_name("blender_session.py")
 FRAMES = 8  # blender_session.py's
+UDIM_FRAMES = 3
+UDIM_FPS = 8.0  # slow enough for the paint to slide a third of its island a frame
 
 
 def load_script(name: str, path: Path):
@@ -87,6 +90,28 @@ def test_bake_folder_counts_each_sequence_up_to_its_first_gap(tmp_path):
         engine.BakeFolder.read(tmp_path / "missing")
 
 
+def test_a_tiled_bake_folder_counts_a_frame_where_every_tile_of_it_is_there(tmp_path):
+    image = Image.new("L", (4, 4))
+    for frame, tiles in {1: (1001, 1002), 2: (1001, 1002), 3: (1001,)}.items():
+        for tile in tiles:
+            image.save(tmp_path / f"color.{frame:04d}.{tile}.png")
+    for frame in (1, 2):
+        (tmp_path / f"height.{frame:04d}.1001.exr").write_bytes(b"")  # only the names count here
+    bake = engine.BakeFolder.read(tmp_path)
+    # color's frame 3 and every height frame lack tile 1002
+    assert bake.tiles == (1001, 1002) and bake.sequences == {"color": 2}
+    assert bake.file_name("color", "####", "<UDIM>") == "color.####.<UDIM>.png"
+    # the report's tiles stand over the files'
+    report = {"mesh": {"udim_tiles": [1001]}, "maps": {"height": {"height_scale_m": 0.002}},
+              "scene": {"meters_per_unit": 0.5}}
+    (tmp_path / "report.json").write_text(json.dumps(report))
+    bake = engine.BakeFolder.read(tmp_path)
+    assert bake.tiles == (1001,) and bake.sequences == {"color": 3, "height": 2}
+    assert bake.extensions == {"color": "png", "height": "exr"}
+    assert bake.file_name("height", 2) == "height.0002.1001.exr"
+    assert bake.height_displacement_scale == pytest.approx(0.004), "2 mm in units of 0.5 m"
+
+
 def test_stage_fps_reads_time_codes_per_second():
     assert engine.stage_fps('#usda 1.0\n(\n    timeCodesPerSecond = 29.97\n    upAxis = "Y"\n)\n') == 29.97
     assert engine.stage_fps("#usda 1.0\n") is None
@@ -148,6 +173,13 @@ def session(tmp_path_factory):
                         "-n", "5", "--fps", "30", "-p", "200", "--device", "cpu", "--maps", "color,wetness,mask",
                         "--usdz", "-q"], check=True, env=flowtex_env())
         stage_args = [str(work / "usd" / "flowtex.usdz")]
+    # a bake on UDIM tiles 1001, 1002 and 1011, as EXR, for the session to import onto the same OBJ;
+    # gravity along the plane (-z) slides the paint down its island, so every frame's files differ
+    from test_udim import dye_scene, write_tiled_plane
+
+    tiled_mesh = write_tiled_plane(work / "tiles.obj")
+    bake(tiled_mesh, dye_scene(frames=UDIM_FRAMES, fps=UDIM_FPS, gravity=(0.0, 0.0, -9.81), maps=("color", "height"),
+                               format="exr"), out_dir=work / "udim", device="cpu")
     # a user folder of its own, so installing the add-on leaves the real one alone
     env = {**flowtex_env(), "BLENDER_USER_RESOURCES": str(work / "blender_user")}
     result = subprocess.run([sys.executable, str(SESSION), str(zip_path), str(work), *stage_args],
@@ -243,15 +275,60 @@ def test_the_scene_takes_the_bakes_fps_and_frames(session):
 
 def test_height_normal_and_roughness_maps_are_wired_where_they_exist(session):
     nodes = session["extra_nodes"]
-    assert nodes["flowtex height"]["links_out"] == ["flowtex bump:Height"]
+    assert nodes["flowtex height"]["links_out"] == ["flowtex displacement:Height"]
+    assert nodes["flowtex displacement"]["links_out"] == ["Material Output:Displacement"]
     assert nodes["flowtex normal"]["links_out"] == ["flowtex normal map:Color"]
-    assert nodes["flowtex normal map"]["links_out"] == ["flowtex bump:Normal"]
-    assert nodes["flowtex bump"]["links_out"] == ["Principled BSDF:Normal"]
+    assert nodes["flowtex normal map"]["links_out"] == ["Principled BSDF:Normal"]
     assert nodes["flowtex roughness"]["links_out"] == ["Principled BSDF:Roughness"]
     assert "flowtex wet roughness" not in nodes, "a baked roughness map replaces the wetness mix"
     assert nodes["flowtex thickness"]["parent"] == "flowtex maps"
     assert all(n["colorspace"] == "Non-Color" for name, n in image_nodes(nodes).items()
                if name.split()[-1] in ("height", "normal", "roughness", "thickness"))
+    assert session["extra_nodes_reimported"] == nodes
+
+
+def test_the_height_displaces_by_its_scale_in_the_meshs_units(session):
+    # the session's report: height 1 is 2 mm, the mesh 0.5 m a unit, so 0.004 units; a normal
+    # map already shades the relief, so the material displaces without bump
+    assert session["displacement"] == {"scale": pytest.approx(0.002 / 0.5), "midlevel": 0.0, "space": "WORLD",
+                                       "method": "DISPLACEMENT"}
+
+
+def test_a_udim_exr_bake_imports_as_tiled_images_that_step_with_the_frame(session):
+    images = session["udim_images"]
+    tiles = [1001, 1002, 1011]
+    for frame, shown in ((1, 1), (UDIM_FRAMES, UDIM_FRAMES), (UDIM_FRAMES + 3, UDIM_FRAMES)):
+        assert images[str(frame)] == {
+            "flowtex color": {"source": "TILED", "file": f"color.{shown:04d}.<UDIM>.exr", "tiles": tiles,
+                              "colorspace": "Linear Rec.709", "alpha": "CHANNEL_PACKED"},
+            "flowtex height": {"source": "TILED", "file": f"height.{shown:04d}.<UDIM>.exr", "tiles": tiles,
+                               "colorspace": "Non-Color", "alpha": "CHANNEL_PACKED"}}, frame
+    assert session["udim_frame_range"] == [1, UDIM_FRAMES]
+    nodes = session["udim_nodes"]
+    assert nodes["flowtex height"]["links_out"] == ["flowtex displacement:Height"]
+    assert sorted(nodes["flowtex color"]["links_out"]) == [
+        "flowtex colour over base:B_Color", "flowtex colour over base:Factor_Float"]
+
+
+def test_a_render_of_the_udim_bake_shows_each_tiles_image_on_its_own_island(session):
+    """The camera sees the 3 x 1 plane from above: its thirds, on tiles 1001, 1002 and 1011, in
+    the render's thirds; the paint starts on the third one's and slides towards OBJ z = 0, the
+    render's top row (Blender y = -OBJ z, the camera's up +y), as the frames' files hold it."""
+    renders = {int(frame): np.asarray(Image.open(path).convert("RGB"), dtype=float)
+               for frame, path in session["udim_renders"].items()}
+    rows = np.arange(renders[1].shape[0])
+    width = renders[1].shape[1] // 3
+    paint_row = {}
+    for frame, render in renders.items():
+        redness = np.clip(render[..., 0] - render[..., 1], 0.0, None)
+        thirds = [redness[:, k * width:(k + 1) * width] for k in range(3)]
+        assert thirds[2].mean() > 20, f"frame {frame}: tile 1011's paint on the third part"
+        assert thirds[0].max() < 5 and thirds[1].max() < 5, f"frame {frame}: tiles 1001 and 1002 are bare"
+        paint_row[frame] = (thirds[2].sum(axis=1) * rows).sum() / thirds[2].sum()
+    # the images step with the frame (the paint's centre rises a few rows), and past the bake's
+    # end the last frame's stay
+    assert paint_row[1] - paint_row[UDIM_FRAMES] > 4, paint_row
+    assert np.array_equal(renders[UDIM_FRAMES + 3], renders[UDIM_FRAMES])
 
 
 def test_renders_of_frames_1_and_n_change_where_the_dye_moved(session):

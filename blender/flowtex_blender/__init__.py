@@ -7,7 +7,7 @@ flowtex on PATH, or the Python set in the add-on's preferences). See engine.py.
 
 import bpy
 
-from . import operators, panel, properties
+from . import material, operators, panel, properties
 
 _CLASSES = (properties.FlowtexPreferences, properties.FlowtexFluid, properties.FlowtexSettings,
             *operators.CLASSES, panel.VIEW3D_PT_flowtex)
@@ -17,9 +17,13 @@ def register():
     for cls in _CLASSES:
         bpy.utils.register_class(cls)
     bpy.types.Scene.flowtex = bpy.props.PointerProperty(type=properties.FlowtexSettings)
+    # tiled bake images step through their frames on every frame change (material.show_frame)
+    bpy.app.handlers.frame_change_pre.append(material.show_frame)
 
 
 def unregister():
+    if material.show_frame in bpy.app.handlers.frame_change_pre:
+        bpy.app.handlers.frame_change_pre.remove(material.show_frame)
     if operators.job is not None:
         operators.job.process.cancel()
         operators.job = None

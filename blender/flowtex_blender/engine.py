@@ -24,7 +24,11 @@ from pathlib import Path
 COLOR_MAPS = ("color", "stain", "composite")
 """Maps whose images are colours (sRGB); every other map is data (Non-Color)."""
 
-_FRAME_FILE = re.compile(r"^(?P<stem>[A-Za-z0-9_\-]+)\.(?P<frame>\d{4})\.png$")
+_FRAME_FILE = re.compile(r"^(?P<stem>[A-Za-z0-9_\-]+)\.(?P<frame>\d{4})(\.(?P<tile>\d{4}))?\.(?P<extension>png|exr)$")
+"""A bake image: ``<map>.<frame:04d>.<ext>``, on UDIM tiles ``<map>.<frame:04d>.<tile>.<ext>``."""
+
+TILE_TOKEN = "<UDIM>"
+"""Where a tiled image's file name has its tile number, as Blender's tiled images read it."""
 
 
 class EngineError(Exception):
@@ -181,6 +185,14 @@ class BakeFolder:
         status: report.json's status ("finished", "interrupted", ...), None without a report.
         uvs_generated: Whether flowtex made its own UVs (the mesh's were missing or repeated), so
             the images fit ``mesh.obj`` and not the object's UVs.
+        tiles: The UDIM tiles the images are cut into (report.json's mesh.udim_tiles, else the
+            files' own), ascending; empty for one image a frame. A frame counts only where every
+            tile of it is there.
+        extensions: Each sequence's file type, "png" or "exr", by stem.
+        height_scale_m: The film thickness [m] a height map's 1 stands for (report.json's
+            maps.height.height_scale_m), None without one.
+        meters_per_unit: Metres per unit of the baked mesh, which the add-on wrote in Blender's
+            units (report.json's scene.meters_per_unit), 1 without a report.
     """
 
     folder: Path
@@ -188,6 +200,10 @@ class BakeFolder:
     fps: float | None
     status: str | None
     uvs_generated: bool
+    tiles: tuple[int, ...] = ()
+    extensions: dict[str, str] = field(default_factory=dict)
+    height_scale_m: float | None = None
+    meters_per_unit: float = 1.0
 
     @property
     def frames(self) -> int:
@@ -198,32 +214,57 @@ class BakeFolder:
     def is_color(stem: str) -> bool:
         return stem in COLOR_MAPS
 
+    def file_name(self, stem: str, frame: int | str, tile: int | str | None = None) -> str:
+        """A file of sequence ``stem``: frame ``frame`` (a number, or ``####``), on tile ``tile``
+        (a number, or ``<UDIM>``) when the bake has tiles, the first tile when None."""
+        frame = frame if isinstance(frame, str) else f"{frame:04d}"
+        tile_part = f".{self.tiles[0] if tile is None else tile}" if self.tiles else ""
+        return f"{stem}.{frame}{tile_part}.{self.extensions.get(stem, 'png')}"
+
+    @property
+    def height_displacement_scale(self) -> float | None:
+        """Blender units of displacement per unit of the height map: height_scale_m in the mesh's
+        units, the units of the object the bake was made from."""
+        if self.height_scale_m is None:
+            return None
+        return self.height_scale_m / self.meters_per_unit
+
     @classmethod
     def read(cls, folder: str | os.PathLike) -> BakeFolder:
         """Reads a bake folder.
 
         Raises:
-            EngineError: The folder has no ``<map>.0001.png`` images.
+            EngineError: The folder has no ``<map>.0001.png`` (or ``.exr``, or per tile) images.
         """
         folder = Path(folder)
-        found: dict[str, set[int]] = {}
-        for path in folder.glob("*.png"):
+        report = read_report(folder)
+        found: dict[str, dict[int, set]] = {}
+        extensions: dict[str, str] = {}
+        for path in folder.iterdir() if folder.is_dir() else ():
             match = _FRAME_FILE.match(path.name)
             if match:
-                found.setdefault(match["stem"], set()).add(int(match["frame"]))
+                tile = int(match["tile"]) if match["tile"] else None
+                found.setdefault(match["stem"], {}).setdefault(int(match["frame"]), set()).add(tile)
+                extensions[match["stem"]] = match["extension"]
+        files_tiles = {tile for frames in found.values() for tiles in frames.values() for tile in tiles}
+        tiles = tuple(report.get("mesh", {}).get("udim_tiles") or sorted(t for t in files_tiles if t is not None))
+        whole = set(tiles) if tiles else {None}
         sequences = {}
-        for stem, numbers in sorted(found.items()):
+        for stem, frames in sorted(found.items()):
             count = 0
-            while count + 1 in numbers:
+            while whole <= frames.get(count + 1, set()):
                 count += 1
             if count:
                 sequences[stem] = count
         if not sequences:
             raise EngineError(f"{folder}: no bake images (<map>.0001.png) in it; pick a flowtex bake folder")
-        report = read_report(folder)
+        height = report.get("maps", {}).get("height", {})
         return cls(folder=folder, sequences=sequences, fps=report.get("scene", {}).get("fps"),
                    status=report.get("status"),
-                   uvs_generated=bool(report.get("mesh", {}).get("uvs_generated")))
+                   uvs_generated=bool(report.get("mesh", {}).get("uvs_generated")),
+                   tiles=tiles, extensions={stem: extensions[stem] for stem in sequences},
+                   height_scale_m=height.get("height_scale_m"),
+                   meters_per_unit=float(report.get("scene", {}).get("meters_per_unit") or 1.0))
 
 
 def read_report(folder: Path) -> dict:

@@ -1,14 +1,26 @@
 """A bake folder into an object's materials: image sequences wired into the Principled BSDF.
 
-Every map of the bake becomes an Image Texture node playing its ``<map>.####.png`` sequence
-(Source: Image Sequence, Frames: the frames baked, Start Frame: 1, Auto Refresh on), reading the
-UV map the bake used; colour maps as sRGB, every other map as Non-Color. Where the material's
-Principled BSDF is, the maps are wired in:
+Every map of the bake becomes an Image Texture node playing its ``<map>.####.png`` (or ``.exr``)
+sequence (Source: Image Sequence, Frames: the frames baked, Start Frame: 1, Auto Refresh on),
+reading the UV map the bake used; colour maps as sRGB (linear Rec.709 from EXR, which holds them
+linear, with alpha Channel Packed, since flowtex's EXR alpha is straight coverage and Blender would
+take the colour as premultiplied), every other map as Non-Color. A bake on UDIM tiles gives tiled images instead (Source:
+UDIM Tiles, ``<map>.0001.<UDIM>.png``): Blender plays no tiled image as a sequence, so a
+frame-change handler (:func:`show_frame`, registered with the add-on and kept in saved files
+through each image's ``flowtex_sequence`` property) points each at the scene frame's files,
+frame n of the bake at scene frame n, the last one after it. Where the material's Principled
+BSDF is, the maps are wired in:
 
 - ``color`` over the existing Base Color, mixed by its alpha (the fluid's coverage);
 - ``wetness`` pulls Roughness towards ``WET_ROUGHNESS``; a baked ``roughness`` map, where the
   engine writes one, drives Roughness itself instead;
-- ``height`` through a Bump node and ``normal`` through a Normal Map node into Normal;
+- ``normal`` through a Normal Map node into Normal;
+- ``height`` through a Displacement node into the Material Output's Displacement (added to what
+  fed it), Scale the film thickness height 1 stands for (report.json's ``height_scale_m``) in the
+  object's units, Midlevel 0, world space, so the film stands as thick as baked. Blender's
+  default method (Bump Only) shades it as bump; with a normal map, which already holds the same
+  relief, the material's method becomes Displacement Only, so it is not counted twice (true
+  displacement moves only as finely as the mesh is subdivided);
 - masks, ``stain``, ``flow``, ``composite`` and ``thickness`` are nodes in a frame, ready to wire.
 
 Nodes this module adds are marked (``node["flowtex"]``) so importing again replaces them, and a
@@ -23,8 +35,9 @@ import re
 from pathlib import Path
 
 import bpy
+from bpy.app.handlers import persistent
 
-from .engine import BakeFolder
+from .engine import TILE_TOKEN, BakeFolder
 from .mesh_export import baked_uv_map
 
 WET_ROUGHNESS = 0.05
@@ -34,7 +47,8 @@ SHOWN_AS_BASE = ("color", "composite", "stain")
 """Maps that, already feeding Base Color, mean the material shows the dye."""
 
 _TAG = "flowtex"
-_BAKE_IMAGE = re.compile(r"^(?P<stem>[A-Za-z0-9_\-]+)\.\d{4}\.png$")
+_SEQUENCE = "flowtex_sequence"
+_BAKE_IMAGE = re.compile(r"^(?P<stem>[A-Za-z0-9_\-]+)\.\d{4}(\.(\d{4}|<UDIM>))?\.(png|exr)$")
 _COLUMN = 320
 _ROW = 290
 
@@ -70,18 +84,48 @@ def set_scene_time(scene, bake: BakeFolder) -> None:
 
 
 def sequence_image(bake: BakeFolder, stem: str):
-    """The Image of one map's sequence, loaded once and shared by every material."""
-    path = bake.folder / f"{stem}.0001.png"
-    image = bpy.data.images.load(str(path), check_existing=True)
-    image.source = "SEQUENCE"
-    image.colorspace_settings.name = "sRGB" if bake.is_color(stem) else "Non-Color"
-    # the alpha of color and stain is coverage, not a premultiplied matte
-    image.alpha_mode = "STRAIGHT"
+    """The Image of one map's sequence, loaded once and shared by every material: an image
+    sequence, or on UDIM tiles a tiled image that :func:`show_frame` steps through the frames."""
+    if bake.tiles:
+        files = str(bake.folder / bake.file_name(stem, "####", TILE_TOKEN))
+        # a tiled image's path moves with the frame, so an earlier import's is found by its sequence
+        image = next((image for image in bpy.data.images
+                      if image.get(_SEQUENCE) is not None and image[_SEQUENCE]["files"] == files), None)
+        if image is None:
+            image = bpy.data.images.load(str(bake.folder / bake.file_name(stem, 1)), check_existing=True)
+            # Blender finds the other tiles from the first one's name, and names them <UDIM>
+            image.source = "TILED"
+        image[_SEQUENCE] = {"files": files, "frames": bake.sequences[stem]}
+        show_frame(bpy.context.scene)
+    else:
+        image = bpy.data.images.load(str(bake.folder / bake.file_name(stem, 1)), check_existing=True)
+        image.source = "SEQUENCE"
+    exr = bake.extensions.get(stem) == "exr"
+    image.colorspace_settings.name = ("Linear Rec.709" if exr else "sRGB") if bake.is_color(stem) else "Non-Color"
+    # the alpha of color and stain is coverage, not a premultiplied matte; Blender takes an EXR's
+    # colour as premultiplied whatever Straight says, so the dye kept under zero alpha would glow
+    # through: read as Channel Packed, RGB and alpha come as the file holds them
+    image.alpha_mode = "CHANNEL_PACKED" if exr else "STRAIGHT"
     return image
 
 
+@persistent
+def show_frame(scene, depsgraph=None) -> None:
+    """Points every tiled bake image at the files of ``scene``'s current frame: frame n at scene
+    frame n, the first before frame 1 and the last after the bake's end, as the sequences hold."""
+    for image in bpy.data.images:
+        sequence = image.get(_SEQUENCE)
+        if sequence is None or image.source != "TILED":
+            continue
+        frame = min(max(scene.frame_current, 1), int(sequence["frames"]))
+        path = str(sequence["files"]).replace("####", f"{frame:04d}")
+        if image.filepath != path:
+            image.filepath = path  # reloads every tile
+
+
 def play_sequence(node, image, frames: int) -> None:
-    """Makes an Image Texture node step through ``image``'s files: file n at scene frame n."""
+    """Makes an Image Texture node step through ``image``'s files: file n at scene frame n (a
+    tiled image steps by :func:`show_frame` instead, and ignores these settings)."""
     node.image = image
     user = node.image_user
     user.frame_duration = frames
@@ -98,6 +142,8 @@ def wire_material(material, bake: BakeFolder, uv_map: str) -> None:
     material.use_nodes = True
     tree = material.node_tree
     _remove_added_nodes(tree)
+    if "flowtex_displacement_method" in material:
+        material.displacement_method = material.pop("flowtex_displacement_method")
     bsdf = _principled(tree)
     converted = _convert_bake_images(tree, bake)
     origin = (bsdf.location.x - 3 * _COLUMN, bsdf.location.y) if bsdf else (-3 * _COLUMN, 0.0)
@@ -105,6 +151,7 @@ def wire_material(material, bake: BakeFolder, uv_map: str) -> None:
     uv = _add(tree, "ShaderNodeUVMap", "flowtex UV", (origin[0] - _COLUMN, origin[1]))
     uv.uv_map = uv_map
     textures = {}
+    output = _material_output(tree)
     for row, stem in enumerate(s for s in bake.sequences if s not in converted):
         node = _add(tree, "ShaderNodeTexImage", f"flowtex {stem}", (origin[0], origin[1] - row * _ROW))
         node.label = stem
@@ -113,6 +160,10 @@ def wire_material(material, bake: BakeFolder, uv_map: str) -> None:
         textures[stem] = node
     if bsdf is not None:
         _wire_into_bsdf(tree, bsdf, textures, converted, origin)
+    scale = bake.height_displacement_scale
+    if "height" in textures and output is not None and scale is not None:
+        _wire_displacement(material, output, textures["height"], scale, (origin[0] + _COLUMN * 1.5,
+                                                                           origin[1] - 3 * _ROW))
     spare = [node for stem, node in textures.items() if not any(link for out in node.outputs for link in out.links)]
     if spare:
         frame = _add(tree, "NodeFrame", "flowtex maps", origin)
@@ -146,10 +197,34 @@ def _wire_into_bsdf(tree, bsdf, textures: dict, converted: dict, origin) -> None
         normal_map.uv_map = tree.nodes["flowtex UV"].uv_map
         links.new(textures["normal"].outputs["Color"], normal_map.inputs["Color"])
         _insert_passthrough(tree, normal_input, normal_map, "Normal", None)
-    if "height" in textures:
-        bump = _add(tree, "ShaderNodeBump", "flowtex bump", (x + _COLUMN * 0.6, y - 2.5 * _ROW))
-        links.new(textures["height"].outputs["Color"], bump.inputs["Height"])
-        _insert_passthrough(tree, normal_input, bump, "Normal", "Normal")
+
+
+def _wire_displacement(material, output, height, scale: float, location) -> None:
+    """The height map through a Displacement node (``scale`` object units per unit height) into
+    the output's Displacement, added to what fed it; Displacement Only where a normal map shades."""
+    tree = material.node_tree
+    displacement = _add(tree, "ShaderNodeDisplacement", "flowtex displacement", location)
+    displacement.space = "WORLD"
+    displacement.inputs["Midlevel"].default_value = 0.0
+    displacement.inputs["Scale"].default_value = scale
+    tree.links.new(height.outputs["Color"], displacement.inputs["Height"])
+    target = output.inputs["Displacement"]
+    if target.is_linked:
+        add = _add(tree, "ShaderNodeVectorMath", "flowtex displacement sum", (location[0] + _COLUMN * 0.6, location[1]))
+        add.operation = "ADD"
+        tree.links.new(displacement.outputs["Displacement"], add.inputs[1])
+        _insert_passthrough(tree, target, add, "Vector", "Vector")
+    else:
+        tree.links.new(displacement.outputs["Displacement"], target)
+    if "flowtex normal map" in tree.nodes and material.displacement_method != "DISPLACEMENT":
+        material["flowtex_displacement_method"] = material.displacement_method
+        material.displacement_method = "DISPLACEMENT"
+
+
+def _material_output(tree):
+    """The Material Output that renders, None where the tree has none."""
+    outputs = [node for node in tree.nodes if node.bl_idname == "ShaderNodeOutputMaterial"]
+    return next((node for node in outputs if node.is_active_output), outputs[0] if outputs else None)
 
 
 def _insert_mix(tree, target, data_type: str, name: str, location):

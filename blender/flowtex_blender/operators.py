@@ -123,8 +123,9 @@ def finish_bake(finished: BakeJob, code: int) -> str:
     except EngineError:
         return "cancelled before the first frame; nothing to import"
     if bake.uvs_generated:
-        return (f"flowtex made its own UVs (the object's were missing or ran outside 0-1), so the maps fit "
-                f"{finished.out_dir / 'mesh.obj'}, not {finished.object_name}; unwrap it inside 0-1 and bake again")
+        return (f"flowtex made its own UVs (the object's were missing, overlapped or repeated over UV tile edges), "
+                f"so the maps fit {finished.out_dir / 'mesh.obj'}, not {finished.object_name}; unwrap it with each "
+                "face inside one UV tile (0-1, or UDIM tiles) and bake again")
     if obj is None:
         return f"{finished.object_name} is gone; the bake is in {finished.out_dir}"
     obj["flowtex_uv_map"] = finished.uv_map
