@@ -1,4 +1,5 @@
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -260,3 +261,26 @@ def test_previews_refuse_a_mesh_on_other_tiles_than_the_bakes(tmp_path, device):
         render_previews(tmp_path / "out", mesh=load_mesh(path, udim=False), device=device)
     # a file is read on the bake's tiles
     assert len(render_previews(tmp_path / "out", mesh=path, views=1, size=16, device=device)) == 3
+
+
+def test_previews_of_boxtextured_on_its_udim_tiles_match_those_of_its_atlas(tmp_path, shared_meshes):
+    """BoxTextured's faces lie on tiles 1001-1006: the same scene baked on those tiles and on an
+    atlas of its own (--no-udim) simulates the same fluid, so the two previews show the dye on the
+    same pixels; a face wearing another tile's image, or its own turned, would move it."""
+    path = shared_meshes / "BoxTextured.glb"
+    redness = {}
+    # the atlas packs the six faces three across, a third of it each: at three times a tile's
+    # resolution a face has as many texels in both
+    for udim, resolution in (("on", 64), ("off", 3 * 64)):
+        out = tmp_path / udim
+        bake(path, Scene(frames=3, resolution=resolution, particle_count=600, maps=("color",), udim=udim),
+             out_dir=out, device="cpu")
+        assert bool(json.loads((out / "report.json").read_text())["mesh"].get("udim_tiles")) == (udim == "on")
+        # the views turned to the dye's side (looking down) and the one beside it
+        for view in render_previews(out, views=4, size=SIZE, device="cpu")[:4]:
+            image = np.asarray(Image.open(view).convert("RGB")).astype(int)
+            redness[udim, view.name] = image[..., 0] - image[..., 1] > 80
+    for name in ("preview_0.png", "preview_2.png", "preview_3.png"):
+        on_tiles, on_atlas = redness["on", name], redness["off", name]
+        assert on_atlas.sum() > 0.03 * SIZE**2, f"{name} shows the dye"
+        assert (on_tiles ^ on_atlas).sum() < 0.05 * on_atlas.sum(), name
