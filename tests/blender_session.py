@@ -255,5 +255,14 @@ if udim.is_dir():
         bpy.ops.render.render(write_still=True)
         udim_renders[frame] = scene.render.filepath
     facts["udim_renders"] = udim_renders
+    scene.frame_set(0)
+    facts["udim_images"][0] = tiled_image_facts(tiled_material)
+    facts["udim_lock_interface"] = scene.render.use_lock_interface
+    # saved and opened again, the images still step with the frame
+    blend, tiled_name = WORK / "udim.blend", tiled.name
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    bpy.context.scene.frame_set(2)
+    facts["udim_reopened_frame_2"] = tiled_image_facts(bpy.data.objects[tiled_name].active_material)
 
 (WORK / "session.json").write_text(json.dumps(facts, indent=1))

@@ -297,13 +297,18 @@ def test_the_height_displaces_by_its_scale_in_the_meshs_units(session):
 def test_a_udim_exr_bake_imports_as_tiled_images_that_step_with_the_frame(session):
     images = session["udim_images"]
     tiles = [1001, 1002, 1011]
-    for frame, shown in ((1, 1), (UDIM_FRAMES, UDIM_FRAMES), (UDIM_FRAMES + 3, UDIM_FRAMES)):
+    for frame, shown in ((0, 1), (1, 1), (UDIM_FRAMES, UDIM_FRAMES), (UDIM_FRAMES + 3, UDIM_FRAMES)):
         assert images[str(frame)] == {
             "flowtex color": {"source": "TILED", "file": f"color.{shown:04d}.<UDIM>.exr", "tiles": tiles,
                               "colorspace": "Linear Rec.709", "alpha": "CHANNEL_PACKED"},
             "flowtex height": {"source": "TILED", "file": f"height.{shown:04d}.<UDIM>.exr", "tiles": tiles,
                                "colorspace": "Non-Color", "alpha": "CHANNEL_PACKED"}}, frame
     assert session["udim_frame_range"] == [1, UDIM_FRAMES]
+    assert session["udim_lock_interface"], "the handler swaps images while a render runs"
+    # a saved file plays on once opened again: the images keep their sequences, the handler stays
+    reopened = session["udim_reopened_frame_2"]
+    assert {name: image["file"] for name, image in reopened.items()} == {
+        "flowtex color": "color.0002.<UDIM>.exr", "flowtex height": "height.0002.<UDIM>.exr"}
     nodes = session["udim_nodes"]
     assert nodes["flowtex height"]["links_out"] == ["flowtex displacement:Height"]
     assert sorted(nodes["flowtex color"]["links_out"]) == [

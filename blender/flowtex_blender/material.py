@@ -71,6 +71,10 @@ def import_bake(bake: BakeFolder, objects, scene) -> None:
                 wire_material(slot.material, bake, uv_map)
                 done.add(slot.material.name)
     set_scene_time(scene, bake)
+    if bake.tiles:
+        # show_frame swaps the tiled images from the render's thread while the viewport may draw
+        # them; Blender's handler docs ask for a locked interface then
+        scene.render.use_lock_interface = True
 
 
 def set_scene_time(scene, bake: BakeFolder) -> None:
