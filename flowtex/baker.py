@@ -38,6 +38,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import PIL.Image
 import warp as wp
 
 from flowtex.images import SRGB8_OF_LINEAR12, MapFile, linear_to_srgb8, srgb_to_linear
@@ -49,7 +50,7 @@ from flowtex.state import State
 from flowtex.surface import Surface, point_on_face
 from flowtex.tangents import corner_normals, corner_tangent_frames
 from flowtex.texels import TexelMap, texel_surface_area
-from flowtex.udim import TILE_TOKEN
+from flowtex.udim import TILE_TOKEN, tile_of_cells
 from flowtex.uv import uv_metrics
 
 # The texel cells are coarsened beyond this many (64 MiB of cell starts).
@@ -1100,10 +1101,39 @@ def _base_colors(mesh: MeshData, texel_map: TexelMap, covered: np.ndarray) -> np
         color = srgb_to_linear(np.asarray(mat.base_color[:3], dtype=np.float32))
         colors[here] = color
         if mat.base_texture is not None and mesh.source_face_uvs is not None:
-            uv = np.einsum("nk,nkd->nd", bary[here], mesh.source_face_uvs[face[here]])
-            texture = srgb_to_linear(np.asarray(mat.base_texture.convert("RGB"), dtype=np.float32) / 255.0)
-            colors[here] = color * sample_bilinear_wrapped(texture, np.nan_to_num(uv))
+            face_uvs = np.nan_to_num(mesh.source_face_uvs[face[here]])
+            colors[here] = color * sample_base_texture(linear_base_texture(mat.base_texture), face_uvs, bary[here])
     return colors
+
+
+def linear_base_texture(texture: PIL.Image.Image | dict[int, PIL.Image.Image]) -> np.ndarray | dict[int, np.ndarray]:
+    """A material's base texture (an image, or a UDIM set of them by tile) as linear RGB, float32."""
+    if isinstance(texture, dict):
+        return {tile: linear_base_texture(image) for tile, image in texture.items()}
+    return srgb_to_linear(np.asarray(texture.convert("RGB"), dtype=np.float32) / np.float32(255.0))
+
+
+def sample_base_texture(texture: np.ndarray | dict[int, np.ndarray], face_uvs: np.ndarray,
+                        bary: np.ndarray) -> np.ndarray:
+    """Bilinear samples of a base texture at points of faces, shape (N, C).
+
+    Args:
+        texture: One image (H, W, C), repeating over the UV plane (glTF's default), or a UDIM set
+            {tile: image}: each point reads its face's tile (where the face's UV centroid lies,
+            as udim.udim_layout places faces), repeating within that tile, so filtering at a
+            tile's edge stays on it; a face on a tile the set lacks reads 1 (the material colour).
+        face_uvs: Each point's face's UVs, shape (N, 3, 2), finite.
+        bary: Each point's barycentric coordinates in its face, shape (N, 3).
+    """
+    uv = np.einsum("nk,nkd->nd", bary, face_uvs)
+    if not isinstance(texture, dict):
+        return sample_bilinear_wrapped(texture, uv)
+    tile = tile_of_cells(np.floor(face_uvs.mean(axis=1)))
+    samples = np.ones((len(uv), next(iter(texture.values())).shape[-1]), dtype=np.float32)
+    for number, image in texture.items():
+        here = tile == number
+        samples[here] = sample_bilinear_wrapped(image, uv[here])
+    return samples
 
 
 def sample_bilinear_wrapped(image: np.ndarray, uv: np.ndarray) -> np.ndarray:

@@ -180,7 +180,8 @@ def add_bake_options(parser: argparse.ArgumentParser) -> None:
                         help="normal map green: opengl (+V: Blender, USD, Unity) or directx (-V: Unreal) "
                              "(default opengl)")
     parser.add_argument("--base-texture", type=_scene_value(Scene, "base_texture", Path, "a path"),
-                        help="the asset's colour texture for the composite map, when no material names it")
+                        help="the asset's colour texture for the composite map, when no material names it; "
+                             "name.<UDIM>.png for a UDIM set")
     parser.add_argument("--udim", action=argparse.BooleanOptionalAction, default=None,
                         help="one image per UDIM tile (name.<frame>.<UDIM>.png); --no-udim bakes UVs on "
                              "several tiles into an atlas instead (default: tiles when the UVs lie on them)")

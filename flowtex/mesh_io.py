@@ -47,7 +47,7 @@ import trimesh
 from trimesh.visual.material import PBRMaterial, SimpleMaterial, color_image
 
 from flowtex.errors import FlowtexError
-from flowtex.udim import FIRST_TILE, UdimLayout, single_tile_layout, udim_layout
+from flowtex.udim import FIRST_TILE, TILE_TOKEN, UdimLayout, single_tile_layout, tile_files, udim_layout
 from flowtex.uv import uv_areas, uv_islands, xatlas_unwrap
 
 MESH_FORMATS = {".obj": "OBJ", ".ply": "PLY", ".off": "OFF", ".stl": "STL", ".glb": "GLB", ".gltf": "GLTF"}
@@ -91,12 +91,14 @@ class Material:
         base_color: RGBA in [0, 1] as the file states it (glTF baseColorFactor, MTL Kd);
             (1, 1, 1, 1) when the file states none. It multiplies ``base_texture``.
         base_texture: The asset's colour texture (glTF baseColorTexture, MTL map_Kd) in mode RGB,
-            or RGBA where it has transparency; None when the material has no texture.
+            or RGBA where it has transparency; a UDIM set of them, {tile: image}, where one was
+            given as ``name.<UDIM>.png`` (:func:`with_base_texture`); None when the material has no
+            texture.
     """
 
     name: str
     base_color: tuple[float, float, float, float]
-    base_texture: PIL.Image.Image | None
+    base_texture: PIL.Image.Image | dict[int, PIL.Image.Image] | None
 
 
 DEFAULT_MATERIAL = Material(name="default", base_color=(1.0, 1.0, 1.0, 1.0), base_texture=None)
@@ -280,21 +282,36 @@ def load_mesh(path: str | os.PathLike, *, udim: bool | None = None) -> MeshData:
 
 def with_base_texture(mesh: MeshData, path: str | os.PathLike) -> MeshData:
     """``mesh`` with the image at ``path`` as every material's base texture, for an asset whose
-    texture no material names (an OBJ without its MTL, say). It is read in the file's own UVs.
+    texture no material names (an OBJ without its MTL, say). It is read in the file's own UVs. A
+    name with ``<UDIM>`` in it (``albedo.<UDIM>.png``) reads the UDIM set of that name, one image
+    per tile, each face reading its own tile's.
 
     Raises:
-        FlowtexError: The image cannot be read, or the mesh has no UVs of its own to read it in.
+        FlowtexError: The image (or a tile's) cannot be read, a UDIM name matches no files, or
+            the mesh has no UVs of its own to read it in.
     """
     path = Path(path)
     if mesh.source_face_uvs is None:
         raise FlowtexError(f"{mesh.source.name} has no UVs of its own, so the base texture {path.name} has no "
                            "place on it; export the mesh with the UVs the texture was painted in")
+    if TILE_TOKEN in path.name:
+        files = tile_files(path)
+        if not files:
+            raise FlowtexError(f"{path}: no UDIM tiles of that name ({path.name.replace(TILE_TOKEN, '1001')}, ...); "
+                               "check the name and folder")
+        texture = {tile: _read_texture(file) for tile, file in files.items()}
+    else:
+        texture = _read_texture(path)
+    return replace(mesh, materials=tuple(replace(m, base_texture=texture) for m in mesh.materials))
+
+
+def _read_texture(path: Path) -> PIL.Image.Image:
+    """A colour texture file in mode RGB, or RGBA where it has transparency."""
     try:
         with PIL.Image.open(path) as image:
-            texture = image.convert("RGBA" if image.has_transparency_data else "RGB")
+            return image.convert("RGBA" if image.has_transparency_data else "RGB")
     except (OSError, ValueError, PIL.Image.DecompressionBombError) as error:
         raise FlowtexError(f"{path}: cannot be read as an image ({error}); pass a PNG or JPEG file") from None
-    return replace(mesh, materials=tuple(replace(m, base_texture=texture) for m in mesh.materials))
 
 
 def _udim_tiles(face_uvs: np.ndarray, file_face: np.ndarray, path: Path) -> tuple[UdimLayout | None, str]:

@@ -41,7 +41,7 @@ import numpy as np
 import warp as wp
 from PIL import Image, ImageDraw
 
-from flowtex.baker import sample_bilinear_wrapped
+from flowtex.baker import linear_base_texture, sample_base_texture
 from flowtex.errors import FlowtexError
 from flowtex.images import image_file_name, linear_to_srgb8, srgb_to_linear, to_8bit, write_atomically, write_png
 from flowtex.mesh_io import MeshData, load_mesh
@@ -235,7 +235,7 @@ class Renderer:
         # the frames of normal maps, made on the first one shaded
         self._tangent_frames: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.base_textures = {
-            index: _LINEAR_OF_SRGB8[np.asarray(material.base_texture.convert("RGB"))]
+            index: linear_base_texture(material.base_texture)
             for index, material in enumerate(mesh.materials)
             if material.base_texture is not None and mesh.source_face_uvs is not None
         }
@@ -382,10 +382,10 @@ class Renderer:
             colors[here] = srgb_to_linear(np.asarray(material.base_color[:3], dtype=np.float32))
             texture = self.base_textures.get(index)
             if texture is not None:
-                uv = np.einsum("nk,nkd->nd", bary[here], self.mesh.source_face_uvs[face[here]])
+                face_uvs = self.mesh.source_face_uvs[face[here]]
                 # faces of parts without UVs of their own keep the plain material colour
-                finite = np.isfinite(uv).all(axis=1)
-                colors[here[finite]] *= sample_bilinear_wrapped(texture, uv[finite])
+                finite = np.isfinite(face_uvs).all(axis=(1, 2))
+                colors[here[finite]] *= sample_base_texture(texture, face_uvs[finite], bary[here[finite]])
         return colors
 
 

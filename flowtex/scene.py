@@ -237,8 +237,9 @@ class Scene:
         base_roughness: Roughness of the dry surface, in [0, 1]; the roughness map goes from it
             to a wet film's (``flowtex.baker.WET_ROUGHNESS``) as the wetness goes from 0 to 1.
         base_texture: The asset's colour texture, in its own UVs, that the ``composite`` map
-            lays the dye over, in place of every material's; None takes the materials' own
-            (an OBJ without a material file has none).
+            lays the dye over, in place of every material's; ``name.<UDIM>.png`` names a UDIM
+            set, each face reading its own tile's image; None takes the materials' own (an OBJ
+            without a material file has none).
     """
 
     fluids: list[Fluid] = _declare(Tables(Fluid, "[[fluids]]", min_count=1, max_count=MAX_FLUIDS),
@@ -264,7 +265,7 @@ class Scene:
     map_formats: dict[str, str] = _declare(ChoiceByName(MAP_NAMES, FORMATS), factory=dict)
     normal_convention: Literal["opengl", "directx"] = _declare(Choice(NORMAL_CONVENTIONS), "opengl")
     base_roughness: float = _declare(Real(0.0, 1.0), 0.5)
-    base_texture: Path | None = _declare(Maybe(ImageFile()), None)
+    base_texture: Path | None = _declare(Maybe(ImageFile(udim=True)), None)
     udim: Literal["auto", "on", "off"] = _declare(Choice(UDIM_MODES), "auto")
 
     def udim_request(self) -> bool | None:

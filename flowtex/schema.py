@@ -281,9 +281,14 @@ class Label(_Type):
 
 
 class ImageFile(_Type):
-    """An existing image file; a relative path in a scene file is relative to that file."""
+    """An existing image file; a relative path in a scene file is relative to that file. With
+    ``udim``, a name with ``<UDIM>`` in it is a UDIM set instead: at least one tile's file (the
+    four-digit tile number in its place) must be there, and each one an image."""
 
-    expected = "the path of an image file (PNG, JPEG, ...), relative to the scene file"
+    def __init__(self, udim: bool = False):
+        self.udim = udim
+        self.expected = "the path of an image file (PNG, JPEG, ...), relative to the scene file" + (
+            ", or of a UDIM set (name.<UDIM>.png)" if udim else "")
 
     def from_toml(self, value, key, base):
         if not isinstance(value, str):
@@ -293,23 +298,33 @@ class ImageFile(_Type):
     def check(self, value, key):
         if not isinstance(value, (str, os.PathLike)):
             raise self.wrong_type(value, key)
-        from PIL import Image
+        from flowtex.udim import TILE_TOKEN, tile_files
 
         path = Path(value)
         try:
             resolved = path.absolute()
-            exists = path.is_file()
+            udim_set = self.udim and TILE_TOKEN in path.name
+            files = list(tile_files(path).values()) if udim_set else [path]
+            exists = bool(files) and all(file.is_file() for file in files)
         except (OSError, ValueError) as error:  # embedded NUL, a name too long, ...
             raise _Invalid(key, f"is not a usable path ({_printable(str(error))})", value) from None
         if not exists:
-            raise _Invalid(key, f"names a missing file: {_printable(str(resolved))}; check the path (a scene "
+            what = "a UDIM set with no tiles' files" if udim_set else "a missing file"
+            raise _Invalid(key, f"names {what}: {_printable(str(resolved))}; check the path (a scene "
                            "file's paths start at its folder)", value)
-        try:
-            with Image.open(path) as image:
-                image.verify()
-        except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as error:
-            raise _Invalid(key, f"is not an image Pillow can read ({_printable(f'{resolved}: {error}')})",
-                           value) from None
+        for file in files:
+            _verify_image(file, key, value)
+
+
+def _verify_image(path: Path, key, value) -> None:
+    from PIL import Image
+
+    try:
+        with Image.open(path) as image:
+            image.verify()
+    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as error:
+        raise _Invalid(key, f"is not an image Pillow can read ({_printable(f'{path.absolute()}: {error}')})",
+                       value) from None
 
 
 class Maybe(_Type):

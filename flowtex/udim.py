@@ -11,7 +11,9 @@ For the bake the occupied tiles are stacked into one tall image, tile ``k`` of `
 stay one array each; the writer cuts the image back into one file per tile.
 """
 
+import glob
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -77,11 +79,32 @@ def udim_layout(face_uvs: np.ndarray) -> tuple[UdimLayout | None, str]:
         face = int(outside[0])
         return None, (f"face {face} lies in the UV cell ({cell[face, 0]:.0f}, {cell[face, 1]:.0f}), "
                       "which no UDIM tile covers")
-    number = (FIRST_TILE + cell[:, 0] + TILES_PER_ROW * cell[:, 1]).astype(np.int64)
-    tiles, face_block = np.unique(number, return_inverse=True)
+    tiles, face_block = np.unique(tile_of_cells(cell), return_inverse=True)
     return UdimLayout(tuple(int(t) for t in tiles), face_block.reshape(-1)), ""
 
 
 def single_tile_layout(face_count: int) -> UdimLayout:
     """Every face on tile 1001: UVs in [0, 1] baked with UDIM names."""
     return UdimLayout((FIRST_TILE,), np.zeros(face_count, np.int64))
+
+
+def tile_of_cells(cell: np.ndarray) -> np.ndarray:
+    """The tile numbers of UV cells ``cell`` (N, 2): ``(floor(u), floor(v))``; -1 for cells no
+    tile covers (u outside the ten columns, v below 0, or not finite)."""
+    cell = np.asarray(cell, np.float64)
+    covered = np.isfinite(cell).all(axis=1) & (cell[:, 0] >= 0) & (cell[:, 0] < TILES_PER_ROW) & (cell[:, 1] >= 0)
+    number = np.full(len(cell), -1, np.int64)
+    number[covered] = (FIRST_TILE + cell[covered, 0] + TILES_PER_ROW * cell[covered, 1]).astype(np.int64)
+    return number
+
+
+def tile_files(pattern: Path) -> dict[int, Path]:
+    """The files of a UDIM file set named ``pattern`` (``TILE_TOKEN`` in its name where each file
+    has its four-digit tile number, 1001 and up), by tile, ascending."""
+    head, tail = pattern.name.split(TILE_TOKEN, 1)
+    found = {}
+    for path in pattern.parent.glob(f"{glob.escape(head)}[1-9][0-9][0-9][0-9]{glob.escape(tail)}"):
+        number = int(path.name[len(head):len(head) + 4])
+        if number >= FIRST_TILE and path.is_file():
+            found[number] = path
+    return dict(sorted(found.items()))

@@ -366,3 +366,21 @@ def test_base_texture_path_is_relative_to_the_scene_file(tmp_path):
     Image.new("RGB", (2, 2), "red").save(tmp_path / "textures" / "base.png")
     scene = load_scene(write(tmp_path, 'base_texture = "textures/base.png"\n'))
     assert Path(scene.base_texture) == tmp_path / "textures" / "base.png"
+
+
+def test_a_base_texture_names_a_udim_set_by_its_tiles_files(tmp_path):
+    from PIL import Image
+
+    for tile in (1001, 1012):
+        Image.new("RGB", (2, 2), "red").save(tmp_path / f"albedo.{tile}.png")
+    scene = load_scene(write(tmp_path, 'base_texture = "albedo.<UDIM>.png"\n'))
+    assert Path(scene.base_texture) == tmp_path / "albedo.<UDIM>.png"
+    with pytest.raises(FlowtexError, match="base_texture = .* names a UDIM set with no tiles' files: "):
+        Scene(base_texture=tmp_path / "colour.<UDIM>.png").validate()
+    (tmp_path / "albedo.1002.png").write_text("not an image")
+    with pytest.raises(FlowtexError, match="is not an image Pillow can read .*albedo.1002.png"):
+        Scene(base_texture=tmp_path / "albedo.<UDIM>.png").validate()
+    # a mask's image is one file, never a set
+    with pytest.raises(FlowtexError, match="names a missing file"):
+        Scene(fluids=[_fluid("a", source=_source(kind="mask", image=tmp_path / "albedo.<UDIM>.png"))]).validate()
+

@@ -9,6 +9,7 @@ from PIL import Image
 
 from flowtex.bake import bake
 from flowtex.budget import estimate_bake_memory
+from flowtex.errors import FlowtexError
 from flowtex.mesh_io import load_mesh
 from flowtex.particles import seed_particles
 from flowtex.scene import Fluid, Scene, Source
@@ -215,3 +216,50 @@ def test_uvs_at_one_point_beyond_tile_1001_are_no_tiles(tmp_path):
     path = write_tiled_plane(tmp_path / "point.obj", offsets=[(3, 0)], span=0.0)
     mesh = load_mesh(path)
     assert mesh.uvs_generated and mesh.udim is None and "span no area" in mesh.notes[0]
+
+
+def write_tile_textures(folder: Path, tops_and_bottoms: dict) -> Path:
+    """A UDIM set ``albedo.<tile>.png``: per tile, its top half (v > 0.5) one colour and its bottom
+    half another; the set's name pattern."""
+    for tile, (top, bottom) in tops_and_bottoms.items():
+        pixels = np.empty((8, 8, 3), np.uint8)
+        pixels[:4], pixels[4:] = top, bottom
+        Image.fromarray(pixels).save(folder / f"albedo.{tile}.png")
+    return folder / "albedo.<UDIM>.png"
+
+
+def test_a_udim_base_texture_set_gives_each_tiles_composite_its_own_tiles_image(tmp_path):
+    # tile 1011, where the paint starts, is not in the set: its faces keep the white material
+    halves = {1001: ((200, 30, 30), (30, 200, 30)), 1002: ((30, 30, 200), (220, 220, 40))}
+    base = write_tile_textures(tmp_path, halves)
+    mesh = write_tiled_plane(tmp_path / "tiles.obj")
+    bake(mesh, dye_scene(frames=1, maps=("composite",), base_texture=base), out_dir=tmp_path / "out", device="cpu")
+    for tile, (top, bottom) in halves.items():
+        composite = np.asarray(Image.open(tmp_path / "out" / f"composite.0001.{tile}.png")).astype(int)
+        # rows 8 and 24 of 32: v = 0.73 and 0.23, inside the island (0.05..0.95) and a half each
+        np.testing.assert_allclose(composite[8, 4:28, :3], np.broadcast_to(top, (24, 3)), atol=1)
+        np.testing.assert_allclose(composite[24, 4:28, :3], np.broadcast_to(bottom, (24, 3)), atol=1)
+    composite = np.asarray(Image.open(tmp_path / "out" / "composite.0001.1011.png")).astype(int)
+    assert (composite[4, 4:28, :3] == 255).all(), "away from the paint, the white material"
+    assert (composite[..., 0] - composite[..., 1] > 100).any(), "the paint over it"
+
+
+def test_previews_show_each_face_its_tiles_base_texture(tmp_path):
+    from flowtex.mesh_io import with_base_texture
+    from flowtex.preview import render_view
+
+    base = write_tile_textures(tmp_path, {1001: ((200, 30, 30),) * 2, 1002: ((30, 30, 200),) * 2})
+    mesh = with_base_texture(load_mesh(write_tiled_plane(tmp_path / "tiles.obj")), base)
+    image = render_view(mesh, None, width=96, height=96, yaw_deg=0.0, pitch_deg=90.0, device="cpu").astype(int)
+    # seen from above, the plane's thirds from left to right: tiles 1001, 1002 and 1011 (white)
+    thirds = [image[40:56, x - 4:x + 4].reshape(-1, 3) for x in (21, 48, 75)]
+    assert (thirds[0][:, 0] > thirds[0][:, 2] + 80).all() and (thirds[1][:, 2] > thirds[1][:, 0] + 80).all()
+    assert (np.ptp(thirds[2], axis=1) < 12).all() and (thirds[2] > 150).all()
+
+
+def test_a_udim_base_texture_set_of_no_files_is_refused(tmp_path):
+    from flowtex.mesh_io import with_base_texture
+
+    mesh = load_mesh(write_tiled_plane(tmp_path / "tiles.obj"))
+    with pytest.raises(FlowtexError, match=r"no UDIM tiles of that name \(colour.1001.png, ...\)"):
+        with_base_texture(mesh, tmp_path / "colour.<UDIM>.png")
