@@ -4,8 +4,9 @@ Every map of the bake becomes an Image Texture node playing its ``<map>.####.png
 sequence (Source: Image Sequence, Frames: the frames baked, Start Frame: 1, Auto Refresh on),
 reading the UV map the bake used; colour maps as sRGB (linear Rec.709 from EXR, which holds them
 linear, with alpha Channel Packed, since flowtex's EXR alpha is straight coverage and Blender would
-take the colour as premultiplied), every other map as Non-Color. A bake on UDIM tiles gives tiled images instead (Source:
-UDIM Tiles, ``<map>.0001.<UDIM>.png``): Blender plays no tiled image as a sequence, so a
+take the colour as premultiplied), every other map as Non-Color. A bake on UDIM tiles gives
+tiled images instead (Source: UDIM Tiles, ``<map>.0001.<UDIM>.png``): Blender plays no tiled
+image as a sequence, so a
 frame-change handler (:func:`show_frame`, registered with the add-on and kept in saved files
 through each image's ``flowtex_sequence`` property) points each at the scene frame's files,
 frame n of the bake at scene frame n, the last one after it. Where the material's Principled
