@@ -258,8 +258,18 @@ if udim.is_dir():
     scene.frame_set(0)
     facts["udim_images"][0] = tiled_image_facts(tiled_material)
     facts["udim_lock_interface"] = scene.render.use_lock_interface
+    # the same object baked through the panel: its own UVs on tiles, the bake's images on them
+    settings.frames, settings.output_dir = 2, str(WORK / "udim_addon")
+    bpy.ops.flowtex.bake()
+    while addon.operators.job is not None:
+        addon.operators.tick()
+        time.sleep(0.05)
+    facts["udim_addon_status"] = addon.operators.status
+    facts["udim_addon_images"] = tiled_image_facts(tiled.active_material)
     # saved and opened again, the images still step with the frame
     blend, tiled_name = WORK / "udim.blend", tiled.name
+    facts["udim_saved_frame"] = scene.frame_current
+    facts["udim_saved"] = tiled_image_facts(tiled.active_material)
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     bpy.ops.wm.open_mainfile(filepath=str(blend))
     bpy.context.scene.frame_set(2)

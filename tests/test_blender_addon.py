@@ -305,14 +305,30 @@ def test_a_udim_exr_bake_imports_as_tiled_images_that_step_with_the_frame(sessio
                                "colorspace": "Non-Color", "alpha": "CHANNEL_PACKED"}}, frame
     assert session["udim_frame_range"] == [1, UDIM_FRAMES]
     assert session["udim_lock_interface"], "the handler swaps images while a render runs"
-    # a saved file plays on once opened again: the images keep their sequences, the handler stays
-    reopened = session["udim_reopened_frame_2"]
+
+
+def test_a_saved_file_with_a_udim_bake_plays_on_once_opened_again(session):
+    # saved at frame 0, opened again and set to frame 2: the images keep their sequences (the
+    # panel's bake, imported last, with its default maps) and the handler stays
+    saved, reopened = session["udim_saved"], session["udim_reopened_frame_2"]
+    assert session["udim_saved_frame"] == 0
+    maps = ["color", "mask_fluid1", "stain", "wetness"]
+    assert {name: image["file"] for name, image in saved.items()} == {
+        f"flowtex {stem}": f"{stem}.0001.<UDIM>.png" for stem in maps}
     assert {name: image["file"] for name, image in reopened.items()} == {
-        "flowtex color": "color.0002.<UDIM>.exr", "flowtex height": "height.0002.<UDIM>.exr"}
+        f"flowtex {stem}": f"{stem}.0002.<UDIM>.png" for stem in maps}
     nodes = session["udim_nodes"]
     assert nodes["flowtex height"]["links_out"] == ["flowtex displacement:Height"]
     assert sorted(nodes["flowtex color"]["links_out"]) == [
         "flowtex colour over base:B_Color", "flowtex colour over base:Factor_Float"]
+
+
+def test_an_object_with_uvs_on_tiles_bakes_through_the_panel_onto_its_own_tiles(session):
+    status = session["udim_addon_status"]
+    assert status.startswith("imported 2 frames of color"), status
+    color = session["udim_addon_images"]["flowtex color"]
+    assert (color["source"], color["tiles"]) == ("TILED", [1001, 1002, 1011])
+    assert color["file"] == "color.0001.<UDIM>.png", "the scene at frame 1 after the bake's import"
 
 
 def test_a_render_of_the_udim_bake_shows_each_tiles_image_on_its_own_island(session):
