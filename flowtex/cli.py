@@ -180,7 +180,8 @@ def add_bake_options(parser: argparse.ArgumentParser) -> None:
                         help="normal map green: opengl (+V: Blender, USD, Unity) or directx (-V: Unreal) "
                              "(default opengl)")
     parser.add_argument("--base-texture", type=_scene_value(Scene, "base_texture", Path, "a path"),
-                        help="the asset's colour texture for the composite map, when no material names it")
+                        help="the asset's colour texture for the composite map, when no material names it; "
+                             "name.<UDIM>.png for a UDIM set")
     parser.add_argument("--udim", action=argparse.BooleanOptionalAction, default=None,
                         help="one image per UDIM tile (name.<frame>.<UDIM>.png); --no-udim bakes UVs on "
                              "several tiles into an atlas instead (default: tiles when the UVs lie on them)")
@@ -460,11 +461,10 @@ def run_batch_command(args: argparse.Namespace) -> int:
 
 def run_preview(args: argparse.Namespace) -> int:
     _quiet_warp(args.debug)
-    from flowtex.mesh_io import load_mesh
     from flowtex.preview import render_previews
 
-    mesh = load_mesh(args.mesh) if args.mesh else None
-    for path in render_previews(args.out_dir, mesh=mesh, views=args.views, size=args.size, device=args.device):
+    # a file, read as the bake read it (on its UDIM tiles or not)
+    for path in render_previews(args.out_dir, mesh=args.mesh, views=args.views, size=args.size, device=args.device):
         if not args.quiet:
             print(path)
     return 0
