@@ -2,8 +2,10 @@
 
     FLOWTEX_TEST_MESHES=../shared/meshes python docs/make_pictures.py
 
-Bakes spot (from the shared meshes) with two paints and renders the stain map on the model from
-three sides beside the stain texture itself, into docs/images/spot_bake.png; and bakes a glaze on
+Bakes spot (from the shared meshes) with two paints that cling, leave a film and dry, and renders
+the stain map on the model from three sides beside the stain texture itself, into
+docs/images/spot_bake.png, and at five frames from one side into docs/images/spot_frames.png;
+and bakes a glaze on
 a UV sphere with its normal map, rendered with the colour map alone, then lit with the normal map,
 beside the normal map itself, into docs/images/normal_map_lighting.png.
 """
@@ -21,17 +23,23 @@ from flowtex.bake import bake
 from flowtex.preview import Renderer, render_view
 from flowtex.primitives import uv_sphere
 from flowtex.scene import Fluid, Scene
+from make_gallery import frame_strip
 
 HERE = Path(__file__).parent
 
 
-def spot_picture(meshes: Path, out: Path) -> None:
-    scene = Scene(fluids=[Fluid(name="red", color=(0.80, 0.08, 0.10)),
-                          Fluid(name="blue", color=(0.10, 0.35, 0.85), viscosity=0.002)],
-                  particle_count=4000, frames=36, maps=("color", "stain"))
+def spot_picture(meshes: Path, out: Path, frames_out: Path) -> None:
+    """Two paints that cling (adhesion), leave a film as they run and dry: the last frame's stain
+    from three sides beside the texture, and a strip of five frames from one side."""
+    paint = dict(adhesion=5.0, deposit_rate=1.0e-4, drying_time=2.5)
+    scene = Scene(fluids=[Fluid(name="red", color=(0.80, 0.08, 0.10), **paint),
+                          Fluid(name="blue", color=(0.10, 0.35, 0.85), viscosity=0.002, **paint)],
+                  particle_count=4000, frames=72, maps=("color", "stain"))
     with tempfile.TemporaryDirectory() as tmp:
         result = bake(meshes / "spot_triangulated.obj", scene, out_dir=tmp, device="cpu")
         stain = np.asarray(Image.open(Path(tmp) / f"stain.{scene.frames:04d}.png"))
+        frame_strip(Renderer(result.mesh, device="cpu"), Path(tmp), scene.frames, scene.fps, 384).save(frames_out)
+        print(f"wrote {frames_out}")
     views = [render_view(result.mesh, stain, width=512, height=512, yaw_deg=yaw, pitch_deg=pitch)
              for yaw, pitch in ((35.0, 25.0), (150.0, 10.0), (-100.0, 15.0))]
     texture = Image.fromarray(stain).convert("RGBA").resize((512, 512))
@@ -65,5 +73,6 @@ def normal_map_picture(out: Path) -> None:
 
 
 if __name__ == "__main__":
-    spot_picture(Path(os.environ.get("FLOWTEX_TEST_MESHES", "../shared/meshes")), HERE / "images" / "spot_bake.png")
+    spot_picture(Path(os.environ.get("FLOWTEX_TEST_MESHES", "../shared/meshes")), HERE / "images" / "spot_bake.png",
+                 HERE / "images" / "spot_frames.png")
     normal_map_picture(HERE / "images" / "normal_map_lighting.png")
