@@ -24,8 +24,9 @@ the square of the angle the model turns in a frame otherwise).
 
 Speed. A particle that fell dh alone reaches sqrt(2 g dh). Here dh_max is the largest drop of any
 particle so far, measured as its own gravity work over |g| (so it follows a turning gravity), and
-the bound sqrt(2 g dh_max + 2 u_max) adds the largest elastic energy per unit mass a particle
-started with. It is not a strict bound for one particle: pressure hands energy from particle to
+the bound sqrt(2 g dh_max + 2 u_max + v0_max^2) adds the largest elastic energy per unit mass a
+particle started with and the largest speed it started with (a fluid set moving, as the
+validation's turning sphere). It is not a strict bound for one particle: pressure hands energy from particle to
 particle, and frictionless fluid outruns it (the dam-break front of shallow-water theory runs at
 sqrt(2) times it, the jets of impacts up to 2.4 times in the walls' frictionless columns), so a
 bake warns only above SPEED_RATIO_LIMIT times it, more than frictionless flow reached in any
@@ -47,7 +48,7 @@ import numpy as np
 # and the margin covers rounding (the work summed from float32 positions frame by frame) and the
 # trapezoid rule's error under a turning gravity
 ENERGY_RATIO_LIMIT = 1.01
-# fastest speed over sqrt(2 g dh_max + 2 u_max) above this warns (see the module's docstring)
+# fastest speed over sqrt(2 g dh_max + 2 u_max + v0_max^2) above this warns (see the module's docstring)
 SPEED_RATIO_LIMIT = 3.0
 # speeds below this fraction of the fastest sound speed count as rest in both ratios
 REST_SPEED_FRACTION = 1e-3
@@ -69,9 +70,10 @@ class MotionBounds:
         particles: The particles' constants (masses, rest densities, stiffness per fluid).
         x, rho: The start's positions (N, 3) and densities (N,) [simulation units].
         gravity: Gravity in the model's frame at the start (3,) [simulation units/s^2].
+        v: The start's velocities (N, 3), None for a fluid at rest.
     """
 
-    def __init__(self, particles, x: np.ndarray, rho: np.ndarray, gravity: np.ndarray):
+    def __init__(self, particles, x: np.ndarray, rho: np.ndarray, gravity: np.ndarray, v: np.ndarray | None = None):
         fluid = particles.particle_fluid.numpy()
         constants = particles.host_fluid
         self.mass = constants.mass[fluid].astype(np.float64)
@@ -80,6 +82,7 @@ class MotionBounds:
         self.elastic_per_mass_max = float(self._elastic_per_mass(rho).max(initial=0.0))
         # KE(t0) + E(t0) - W(t0), set by the first frame recorded
         self.reference_energy: float | None = None
+        self.start_speed_sq_max = 0.0 if v is None else float(np.einsum("ij,ij->i", v, v, dtype=np.float64).max(initial=0.0))
         rest_speed = REST_SPEED_FRACTION * particles.sound_speed_max
         self.rest_energy = 0.5 * float(self.mass.sum()) * rest_speed**2
         self.rest_speed = rest_speed
@@ -110,11 +113,15 @@ class MotionBounds:
             self.reference_energy = kinetic + float(self.mass @ self._elastic_per_mass(rho)) - work
             energy_ratio = 0.0
         else:
-            energy_ratio = kinetic / max(self.reference_energy + work, self.rest_energy)
+            available = max(self.reference_energy + work, self.rest_energy)
+            energy_ratio = kinetic / available if available > 0.0 else (0.0 if kinetic == 0.0 else math.inf)
         largest_work = max(float(self.work.max(initial=0.0)), 0.0)
         drop = largest_work / max(float(np.linalg.norm(gravity)), 1e-300)
-        bound = math.sqrt(2.0 * (largest_work + self.elastic_per_mass_max) + self.rest_speed**2)
-        speed_ratio = math.sqrt(float(speed_sq.max(initial=0.0))) / bound
+        bound = math.sqrt(2.0 * (largest_work + self.elastic_per_mass_max) + self.start_speed_sq_max
+                          + self.rest_speed**2)
+        fastest = math.sqrt(float(speed_sq.max(initial=0.0)))
+        # a fluid with no sound speed, gravity or motion (bound 0) has nothing to outrun unless it moves
+        speed_ratio = fastest / bound if bound > 0.0 else (0.0 if fastest == 0.0 else math.inf)
         if energy_ratio > self.energy_ratio:
             self.energy_ratio, self.energy_frame = energy_ratio, frame
         if speed_ratio > self.speed_ratio:
@@ -158,6 +165,7 @@ class MotionBounds:
         return {"work": self.work, "previous_x": self.previous_x, "previous_gravity": self.previous_gravity,
                 "maxima": np.array([self.energy_ratio, self.energy_frame, self.speed_ratio, self.speed_frame]),
                 "reference_energy": np.array(np.nan if self.reference_energy is None else self.reference_energy),
+                "start_speed_sq_max": np.array(self.start_speed_sq_max),
                 "warned": np.array(json.dumps(self.warned))}
 
     def restore(self, arrays: dict[str, np.ndarray]) -> None:
@@ -167,6 +175,7 @@ class MotionBounds:
         energy, energy_frame, speed, speed_frame = (float(a) for a in arrays["maxima"])
         self.energy_ratio, self.energy_frame = energy, int(energy_frame)
         self.speed_ratio, self.speed_frame = speed, int(speed_frame)
+        self.start_speed_sq_max = float(arrays["start_speed_sq_max"])
         reference = float(arrays["reference_energy"])
         self.reference_energy = None if math.isnan(reference) else reference
         self.warned = json.loads(str(arrays["warned"]))

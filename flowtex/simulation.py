@@ -156,7 +156,7 @@ class Simulation:
         # time step must respect (particles started on top of each other push hard)
         self.solver.step(self.state, self.next_state, self.control)
         self.bounds = MotionBounds(particles, state.particle_x.numpy(), state.particle_rho.numpy(),
-                                   self.gravity_at(0.0))
+                                   self.gravity_at(0.0), state.particle_v.numpy())
         # on a GPU each step runs as a CUDA graph, one per direction between the two states
         self.capture = surface.device.is_cuda and wp.is_mempool_enabled(surface.device)
         self._graphs: dict[int, wp.Graph] = {}

@@ -49,6 +49,20 @@ def test_free_fall_meets_both_bounds_exactly_and_a_faster_fall_breaks_them(capsy
     assert all("time_step_factor" in line for line in err) and len(bounds.warnings()) == 2
 
 
+def test_a_fluid_set_moving_keeps_its_own_speed_within_the_bound():
+    # no gravity, no compression: a fluid that starts moving at 2 units/s and coasts is at the
+    # bound (its start's speed), and one with no sound speed at rest has nothing to outrun
+    v = np.tile([2.0, 0.0, 0.0], (3, 1))
+    bounds = MotionBounds(_particles(3), np.zeros((3, 3)), np.ones(3), np.zeros(3), v)
+    for frame, t in enumerate(np.linspace(0.25, 1.0, 4), start=1):
+        bounds.record(frame, v * t, v, np.ones(3), np.zeros(3))
+    assert bounds.speed_ratio == pytest.approx(1.0, rel=1e-3) and bounds.warnings() == []
+    still = MotionBounds(_particles(3, stiffness=0.0), np.zeros((3, 3)), np.ones(3), np.zeros(3))
+    for frame in (1, 2):
+        still.record(frame, np.zeros((3, 3)), np.zeros((3, 3)), np.ones(3), np.zeros(3))
+    assert still.speed_ratio == 0.0 and still.energy_ratio == 0.0
+
+
 def test_elastic_energy_is_the_integral_of_pressure_over_density_squared():
     # u(rho) = int_{rho0}^{rho} k (r - rho0) / r^2 dr, and 0 below rest (pressure floored at 0)
     rho = np.array([0.5, 1.0, 1.02, 1.3])
