@@ -416,7 +416,8 @@ def test_paper_sample_bakes_with_the_field_solver(path, tmp_path, request):
     scene = load_scene(path)
     assert path.read_text().startswith("# "), "each sample says in one line what it shows"
     assert scene.solver == "field"
-    scene.frames, scene.resolution, scene.particle_count, scene.field_resolution = 2, 32, 300, 64
+    # "auto": a field map below what its kernels need makes the bake "unstable" (flowtex.indicators)
+    scene.frames, scene.resolution, scene.particle_count, scene.field_resolution = 2, 32, 300, "auto"
     if path.stem == "paper_sph_letters":
         mesh = plane(divisions=32)
     elif path.stem == "paper_bunny":
