@@ -317,6 +317,9 @@ class WallArrays:
     depth: wp.array(dtype=float)
     area: wp.array(dtype=float)
     face_near_wall: wp.array(dtype=wp.int32)
+    # per sample, summed over the fluid every step: Σ_j m_j W_bj, and Σ_j m_j P_j W_bj
+    fluid_weight: wp.array(dtype=float)
+    fluid_pressure: wp.array(dtype=float)
 
 
 @wp.func
@@ -331,6 +334,18 @@ def image_velocity(v: wp.vec3, x_ib: wp.vec3, inward: wp.vec3, depth: float, no_
     return -(depth / ahead) * v
 
 
+@wp.func
+def wall_pressure_term(walls: WallArrays, b: int):
+    """Wall sample b's own pressure term, the fluid's around it interpolated to the sample
+    (Shepard's normalisation, Adami, Hu & Adams 2012, eq. 27 without its body-force term):
+    :math:`P_b = \\sum_j m_j P_j W_{bj} / \\sum_j m_j W_{bj}`, zero where no fluid reaches the sample.
+    :func:`eval_wall_forces` says why this form."""
+    weight = walls.fluid_weight[b]
+    if weight <= 0.0:
+        return 0.0
+    return walls.fluid_pressure[b] / weight
+
+
 @wp.kernel
 def eval_wall_density(
     walls: WallArrays,
@@ -339,6 +354,7 @@ def eval_wall_density(
     particle_face: wp.array(dtype=wp.int32),
     particle_fluid: wp.array(dtype=wp.int32),
     face_normal: wp.array(dtype=wp.vec3),
+    fluid_mass: wp.array(dtype=float),
     fluid_stiffness: wp.array(dtype=float),
     fluid_rest_density: wp.array(dtype=float),
     h: float,
@@ -359,6 +375,9 @@ def eval_wall_density(
     gradient and for Wendland's, so a particle against a wall has the full kernel's moments, not
     half of them (which the floor MOMENT_MIN would cut); then the viscosity's :math:`\\kappa_i` and
     the pressure term :math:`P_i = p_i / (\\kappa_i \\rho_i^2)` (:func:`flowtex.sph.pressure_term`) of the sums.
+    Then the particle adds itself to each sample's sums :math:`m_i W_{ib}` and :math:`m_i P_i W_{ib}`
+    (``walls.fluid_weight``, ``walls.fluid_pressure``, zeroed before), of which
+    :func:`wall_pressure_term` makes the sample's pressure term.
 
     Thread k is particle ``particle_index[k]``, whose fluid sums sit at k in ``rho_sum``,
     ``moment_sums`` (pressure's, viscosity's), ``kappa`` and ``pressure_term_sum`` (the particle
@@ -390,8 +409,16 @@ def eval_wall_density(
     rho_sum[k] = rho
     kappa[k] = gradient_moment(rho, sums[1])
     pressure = pressure_of(rho, fluid, fluid_stiffness, fluid_rest_density)
-    pressure_term_sum[k] = pressure_term(pressure, rho, gradient_moment(rho, sums[0]))
+    term = pressure_term(pressure, rho, gradient_moment(rho, sums[0]))
+    pressure_term_sum[k] = term
     particle_rho[i] = rho
+    mass = fluid_mass[fluid]
+    for b in wp.hash_grid_query(walls.grid, x, h):
+        r = wp.length(x - walls.x[b])
+        if r < h and counts_as_neighbor(n, walls.normal[b]):
+            w = mass * w_poly6(r, h, poly6)
+            wp.atomic_add(walls.fluid_weight, b, w)
+            wp.atomic_add(walls.fluid_pressure, b, w * term)
 
 
 @wp.kernel
@@ -459,8 +486,8 @@ def eval_wall_forces(
         if r < h and counts_as_neighbor(n, walls.normal[b]):
             mass = rest * walls.area[b]
             v_b = image_velocity(v, x_ib, walls.inward[b], walls.depth[b], no_slip, h)
-            pressure_accel += pressure_pair_accel(x_ib, v - v_b, term, term, rho, rho, mass, sound, h, spiky_grad,
-                                                  artificial_viscosity)
+            pressure_accel += pressure_pair_accel(x_ib, v - v_b, term, wall_pressure_term(walls, b), rho, rho, mass,
+                                                  sound, h, spiky_grad, artificial_viscosity)
             if viscous:
                 w = viscosity_pair_weight(r, nu, nu, weight, weight, mass, h, wendland_grad)
                 viscous_accel += w * (in_plane(v_b, n) - v)
@@ -503,6 +530,8 @@ class Walls:
         arrays.inward = wp.array(samples.inward, dtype=wp.vec3, device=device)
         arrays.depth = wp.array(samples.depth, dtype=float, device=device)
         arrays.area = wp.array(samples.area, dtype=float, device=device)
+        arrays.fluid_weight = wp.zeros(len(samples), dtype=float, device=device)
+        arrays.fluid_pressure = wp.zeros(len(samples), dtype=float, device=device)
         arrays.face_near_wall = wp.array(_faces_near(surface, samples, h), dtype=wp.int32, device=device)
         grid = surface.hash_grid(h)
         grid.build(arrays.x, h)
@@ -514,12 +543,14 @@ class Walls:
                     spiky_grad: float, wendland_grad: float) -> None:
         """Adds the wall's density and moments to the fluid's sums (thread k is particle
         ``particle_index[k]``) and recomputes their kappa and pressure term; the state's
-        densities follow."""
+        densities follow, and the samples' sums of the fluid around them."""
+        self.arrays.fluid_weight.zero_()
+        self.arrays.fluid_pressure.zero_()
         wp.launch(eval_wall_density, dim=particles.particle_count,
                   inputs=[self.arrays, particle_index, state.particle_x, state.particle_face,
-                          particles.particle_fluid, self.surface.face_normal, particles.fluid_stiffness,
-                          particles.fluid_rest_density, particles.smoothing_length, poly6, spiky_grad,
-                          wendland_grad],
+                          particles.particle_fluid, self.surface.face_normal, particles.fluid_mass,
+                          particles.fluid_stiffness, particles.fluid_rest_density, particles.smoothing_length,
+                          poly6, spiky_grad, wendland_grad],
                   outputs=[rho_sum, moment_sums, kappa, pressure_term_sum, state.particle_rho],
                   device=self.surface.device)
 
