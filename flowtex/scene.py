@@ -205,12 +205,12 @@ class Scene:
             rotation turns it.
         rotation: The model's rotation over time, or None for a fixed model.
         obstacles: Regions the fluid cannot enter.
-        wall: How open borders and obstacle outlines hold the fluid: "none" (the default) builds no
-            boundary samples, the walk alone keeps particles on the mesh (a slip guard); "slip"
-            adds boundary samples that let it slide along them, as paint runs along a frame's
-            edge; "no_slip" holds it at the wall, a friction that slows a viscous fluid beside the
-            wall. The samples are opt-in while their mirrored pressure term does more work than
-            the energy it stores under the symmetric pressure (docs/DESIGN_NOTES.md, "Walls").
+        wall: How open borders and obstacle outlines hold the fluid (neighbour solver): "slip"
+            (the default) fills the kernel behind them with boundary samples that push the
+            fluid back and let it slide along them, as paint runs along a frame's edge or
+            masking tape; "no_slip" holds it at the wall, a friction that slows a viscous fluid
+            beside the wall; "none" builds no samples, the walk and the obstacle guard alone
+            keep particles on the mesh (docs/DESIGN_NOTES.md, "Walls").
         particle_count: Number of particles over all fluids.
         coverage: Fraction of the surface area the "top" patches cover at the start.
         meters_per_unit: Metres per mesh unit; None takes the bounding-box diagonal as 1 m.
@@ -246,7 +246,7 @@ class Scene:
     gravity: tuple[float, float, float] = _declare(Numbers(3, "[x, y, z]", Real(-1.0e8, 1.0e8)), (0.0, -9.81, 0.0))
     rotation: Rotation | None = _declare(Maybe(Table(Rotation, "[rotation]")), None)
     obstacles: list[Obstacle] = _declare(Tables(Obstacle, "[[obstacles]]"), factory=list)
-    wall: Literal["none", "slip", "no_slip"] = _declare(Choice(WALLS), "none")
+    wall: Literal["none", "slip", "no_slip"] = _declare(Choice(WALLS), "slip")
     particle_count: int = _declare(Whole(1, 2**31 - 1), 3000)
     coverage: float = _declare(Real(0.0, 1.0, low_open=True), 0.12)
     meters_per_unit: float | None = _declare(Maybe(Real(0.0, 1.0e6, low_open=True)), None)

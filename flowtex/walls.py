@@ -23,6 +23,7 @@ fluid's pressure and viscosity forms.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -85,6 +86,10 @@ class WallSampleArrays:
             wall line, shape (B, 3).
         depth: Distance of the sample behind the wall line, shape (B,) [simulation units].
         area: Area the sample stands for, V_b, shape (B,) [simulation units^2].
+        fluid_share: The share of the sample's own kernel on the fluid's side of the walls,
+            :math:`\\gamma_b = \\int_{fluid} W_{poly6}(|x_b - y|) dy`, shape (B,) (:func:`fluid_kernel_share`;
+            None until measured): fluid of density :math:`\\rho` filling that side gives the sample
+            :math:`\\sum_j m_j W_{bj} \\approx \\rho \\gamma_b`.
     """
 
     x: np.ndarray
@@ -92,6 +97,7 @@ class WallSampleArrays:
     inward: np.ndarray
     depth: np.ndarray
     area: np.ndarray
+    fluid_share: np.ndarray | None = None
 
     @staticmethod
     def join(parts: list[WallSampleArrays]) -> WallSampleArrays:
@@ -224,7 +230,31 @@ def scene_wall_samples(surface: Surface, obstacles: list[Obstacle], solids: Obst
     parts = [border_wall_samples(surface, h)]
     if solids is not None:
         parts.append(obstacle_wall_samples(surface, obstacles, solids, h))
-    return WallSampleArrays.join(parts)
+    samples = WallSampleArrays.join(parts)
+    return dataclasses.replace(samples, fluid_share=fluid_kernel_share(surface, samples, solids, h))
+
+
+def fluid_kernel_share(surface: Surface, samples: WallSampleArrays, solids: Obstacles | None, h: float) -> np.ndarray:
+    """:math:`\\gamma_b = \\int W_{poly6}(|x_b - y|) dy` over the fluid's side of the walls, per sample
+    (B,): the walkable faces within a kernel of the samples cut into triangles a quarter of a
+    smoothing length wide, those inside a solid left out, each centroid weighted by its area
+    (the midpoint rule), with the facing rule. A sample on a straight border line has 1/2, one
+    a smoothing length behind it none."""
+    if len(samples) == 0:
+        return np.zeros(0)
+    faces = surface.walkable_faces
+    corners = surface.host_points[surface.host_faces[faces]]
+    center = corners.mean(axis=1)
+    radius = np.linalg.norm(corners - center[:, None], axis=2).max(axis=1)
+    distance, _ = cKDTree(samples.x).query(center)
+    faces = faces[distance <= h + radius]
+    corners = surface.host_points[surface.host_faces[faces]]
+    x, area, owner = triangle_centroids(corners, h / OBSTACLE_SAMPLES_PER_SMOOTHING_LENGTH)
+    face = faces[owner]
+    if solids is not None:
+        free = ~solids.inside(face, _barycentrics(corners[owner], x), x)
+        x, area, face = x[free], area[free], face[free]
+    return area_kernel_sums(x, surface.host_face_normal[face], area, samples.x, samples.normal, h)[0]
 
 
 def wall_kernel_share(samples: WallSampleArrays, x: np.ndarray, normal: np.ndarray,
@@ -233,17 +263,25 @@ def wall_kernel_share(samples: WallSampleArrays, x: np.ndarray, normal: np.ndarr
     facing rule: the share of each point's kernel the walls fill, what :func:`eval_wall_density`
     adds (times ρ0), on the host; and beside it the walls' share Σ_b V_b r W_spiky'(r) of the
     pressure gradient's moment sum (:func:`flowtex.sph.gradient_moment`, also times ρ0)."""
+    return area_kernel_sums(samples.x, samples.normal, samples.area, x, normal, h)
+
+
+def area_kernel_sums(source_x: np.ndarray, source_normal: np.ndarray, source_area: np.ndarray, x: np.ndarray,
+                     normal: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Σ_s A_s W_poly6(|x_i - x_s|) and Σ_s A_s r W_spiky'(r) at points x (N, 3) with normals
+    (N, 3), over small areas A_s at ``source_x`` (S, 3) in planes of normals ``source_normal``
+    (S, 3), with the facing rule, on the host."""
     share, moment = np.zeros(len(x)), np.zeros(len(x))
-    if len(samples) == 0:
+    if len(source_x) == 0:
         return share, moment
     poly6, spiky_grad = poly6_constant(h), spiky_gradient_constant(h)
-    for i, near in enumerate(cKDTree(samples.x).query_ball_point(x, h)):
+    for i, near in enumerate(cKDTree(source_x).query_ball_point(x, h)):
         if near:
             near = np.asarray(near)
-            facing = near[samples.normal[near] @ normal[i] >= FACING_COS]
-            r = np.minimum(np.linalg.norm(samples.x[facing] - x[i], axis=1), h)
-            share[i] = np.sum(samples.area[facing] * poly6 * (h * h - r * r) ** 3)
-            moment[i] = np.sum(samples.area[facing] * spiky_grad * (h - r) ** 2 * r)
+            facing = near[source_normal[near] @ normal[i] >= FACING_COS]
+            r = np.minimum(np.linalg.norm(source_x[facing] - x[i], axis=1), h)
+            share[i] = np.sum(source_area[facing] * poly6 * (h * h - r * r) ** 3)
+            moment[i] = np.sum(source_area[facing] * spiky_grad * (h - r) ** 2 * r)
     return share, moment
 
 
@@ -316,6 +354,7 @@ class WallArrays:
     inward: wp.array(dtype=wp.vec3)
     depth: wp.array(dtype=float)
     area: wp.array(dtype=float)
+    fluid_share: wp.array(dtype=float)
     face_near_wall: wp.array(dtype=wp.int32)
     # per sample, summed over the fluid every step: Σ_j m_j W_bj, and Σ_j m_j P_j W_bj
     fluid_weight: wp.array(dtype=float)
@@ -335,12 +374,12 @@ def image_velocity(v: wp.vec3, x_ib: wp.vec3, inward: wp.vec3, depth: float, no_
 
 
 @wp.func
-def wall_pressure_term(walls: WallArrays, b: int):
+def wall_pressure_term(walls: WallArrays, b: int, rest_density: float):
     """Wall sample b's own pressure term, the fluid's around it interpolated to the sample
     (Shepard's normalisation, Adami, Hu & Adams 2012, eq. 27 without its body-force term):
     :math:`P_b = \\sum_j m_j P_j W_{bj} / \\sum_j m_j W_{bj}`, zero where no fluid reaches the sample.
     :func:`eval_wall_forces` says why this form."""
-    weight = walls.fluid_weight[b]
+    weight = wp.max(walls.fluid_weight[b], rest_density * walls.fluid_share[b])
     if weight <= 0.0:
         return 0.0
     return walls.fluid_pressure[b] / weight
@@ -486,7 +525,7 @@ def eval_wall_forces(
         if r < h and counts_as_neighbor(n, walls.normal[b]):
             mass = rest * walls.area[b]
             v_b = image_velocity(v, x_ib, walls.inward[b], walls.depth[b], no_slip, h)
-            pressure_accel += pressure_pair_accel(x_ib, v - v_b, term, wall_pressure_term(walls, b), rho, rho, mass,
+            pressure_accel += pressure_pair_accel(x_ib, v - v_b, term, wall_pressure_term(walls, b, rest), rho, rho, mass,
                                                   sound, h, spiky_grad, artificial_viscosity)
             if viscous:
                 w = viscosity_pair_weight(r, nu, nu, weight, weight, mass, h, wendland_grad)
@@ -530,6 +569,7 @@ class Walls:
         arrays.inward = wp.array(samples.inward, dtype=wp.vec3, device=device)
         arrays.depth = wp.array(samples.depth, dtype=float, device=device)
         arrays.area = wp.array(samples.area, dtype=float, device=device)
+        arrays.fluid_share = wp.array(samples.fluid_share, dtype=float, device=device)
         arrays.fluid_weight = wp.zeros(len(samples), dtype=float, device=device)
         arrays.fluid_pressure = wp.zeros(len(samples), dtype=float, device=device)
         arrays.face_near_wall = wp.array(_faces_near(surface, samples, h), dtype=wp.int32, device=device)
