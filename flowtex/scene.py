@@ -124,16 +124,26 @@ class Fluid:
             where fluids of different density meet.
         drag: Friction with the surface underneath [1/s]: a thin film runs down a wall at about
             g / drag. The default, 15/s, runs at about 0.65 m/s.
-        adhesion: The largest acceleration towards the surface that holds the fluid's film to it
-            [m/s^2] (flowtex/drips.py): where gravity's pull away from the surface, plus the
-            centripetal pull of a path over a sharp convex edge, exceeds it, the fluid drips off.
-            0 drips from every surface that faces down at all; 5 (about g / 2) holds a film on an
-            overhang until its normal is within 59 degrees of straight down. None, the default,
-            clings always: nothing drips and no drip pass runs.
+        adhesion: The largest acceleration the fluid's attachment to the surface supplies
+            [m/s^2], times the wettability under it (Scene.wettability). Towards the surface it
+            holds the film (flowtex/drips.py): where gravity's pull away from the surface, plus
+            the centripetal pull of a path over a sharp convex edge, exceeds it, the fluid drips
+            off; 0 drips from every surface that faces down at all, 5 (about g / 2) holds a film
+            on an overhang until its normal is within 59 degrees of straight down. Along the
+            surface it retains drops (flowtex/adhesion.py): a drop stays put where the slope's
+            pull g sin(tilt) is below it and runs, held back by it, on steeper slopes; 5 holds
+            drops on slopes below asin(5 / 9.81) = 31 degrees. None, the default, clings always
+            and is not held along the surface: nothing drips, and neither pass runs for it.
         share: Relative share of the particle count.
         film_thickness: Depth of the fluid's film at rest density [m]: each particle carries the
             volume m / rho0 x film_thickness (m / rho0 is the area it covers at rest), so the
             thickness map is film_thickness wherever the fluid lies at rest.
+        deposit_rate: Thickness of the film the fluid leaves on the surface it runs over [m]
+            (m^3 laid per m^2 run over; Landau-Levich, flowtex/film.py): a drip of volume V and
+            width W stops after V / (deposit_rate W). None or 0, the default, leaves none.
+        drying_time: Time after the pour at which the fluid has dried [s]: what still runs stops
+            and becomes residue, and residue stays wet (darker, in the wetness map) until then.
+            None or 0, the default, never dries.
         source: Where the fluid starts.
     """
 
@@ -146,6 +156,8 @@ class Fluid:
     adhesion: float | None = _declare(Maybe(Real(0.0, 1.0e6)), None)
     share: float = _declare(Real(0.0, 1.0e6, low_open=True), 1.0)
     film_thickness: float = _declare(Real(0.0, 1.0, low_open=True), 1.0e-3)
+    deposit_rate: float | None = _declare(Maybe(Real(0.0, 1.0)), None)
+    drying_time: float | None = _declare(Maybe(Real(0.0, 1.0e9)), None)
     source: Source = _declare(Table(Source, "[fluids.source]"), factory=Source)
 
 
@@ -236,9 +248,19 @@ class Scene:
             "on" also for UVs in [0, 1] (tile 1001), "off" never (such UVs get an atlas).
         base_roughness: Roughness of the dry surface, in [0, 1]; the roughness map goes from it
             to a wet film's (``flowtex.baker.WET_ROUGHNESS``) as the wetness goes from 0 to 1.
+        wettability: A greyscale image in the bake UVs, like an obstacle mask: how wettable
+            the substrate is at each texel, white 1 (fully) to black 0 (not at all). It scales
+            every fluid's adhesion there and draws the fluid towards more wettable texels
+            (flowtex/adhesion.py); None is wettable everywhere. It needs a fluid with an
+            adhesion above 0.
         base_texture: The asset's colour texture, in its own UVs, that the ``composite`` map
             lays the dye over, in place of every material's; None takes the materials' own
             (an OBJ without a material file has none).
+        absorbency: A greyscale image in the bake UVs, like an obstacle mask: white is porous,
+            black sealed; the film soaks in at the value times ``absorption_rate`` (flowtex/film.py).
+            None, the default, soaks nothing in and builds no absorption.
+        absorption_rate: How fast the film soaks in where ``absorbency`` is white [m/s of film
+            thickness]; the default 1e-4 soaks a 1 mm film in within 10 s.
     """
 
     fluids: list[Fluid] = _declare(Tables(Fluid, "[[fluids]]", min_count=1, max_count=MAX_FLUIDS),
@@ -265,7 +287,10 @@ class Scene:
     normal_convention: Literal["opengl", "directx"] = _declare(Choice(NORMAL_CONVENTIONS), "opengl")
     base_roughness: float = _declare(Real(0.0, 1.0), 0.5)
     base_texture: Path | None = _declare(Maybe(ImageFile()), None)
+    wettability: Path | None = _declare(Maybe(ImageFile()), None)
     udim: Literal["auto", "on", "off"] = _declare(Choice(UDIM_MODES), "auto")
+    absorbency: Path | None = _declare(Maybe(ImageFile()), None)
+    absorption_rate: float = _declare(Real(0.0, 1.0e3), 1.0e-4)
 
     def udim_request(self) -> bool | None:
         """``udim`` as :func:`flowtex.mesh_io.load_mesh` takes it: None for automatic."""
@@ -298,3 +323,6 @@ class Scene:
                 raise _Invalid(("fluids", i, "name"), f"is already the name of fluids[{seen[fluid.name]}]; "
                                "give each fluid its own name (it names the fluid's mask images)", fluid.name)
             seen[fluid.name] = i
+        if self.wettability is not None and not any(fluid.adhesion for fluid in self.fluids):
+            raise _Invalid(("wettability",), "steers nothing: no fluid has an adhesion above 0; give the fluids "
+                           "an adhesion (e.g. adhesion = 5.0) or leave the map out", self.wettability)
