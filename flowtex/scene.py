@@ -218,11 +218,12 @@ class Scene:
         rotation: The model's rotation over time, or None for a fixed model.
         obstacles: Regions the fluid cannot enter.
         wall: How open borders and obstacle outlines hold the fluid (neighbour solver): "slip"
-            (the default) fills the kernel behind them with boundary samples that push the
-            fluid back and let it slide along them, as paint runs along a frame's edge or
-            masking tape; "no_slip" holds it at the wall, a friction that slows a viscous fluid
-            beside the wall; "none" builds no samples, the walk and the obstacle guard alone
-            keep particles on the mesh (docs/DESIGN_NOTES.md, "Walls").
+            (the default) fills the kernel behind them with boundary samples whose push, the
+            gradient of the compression their density share stores, holds the fluid off the
+            wall without adding energy, and lets it slide along them, as paint runs along a
+            frame's edge or masking tape; "no_slip" holds it at the wall, a friction that slows
+            a viscous fluid beside the wall; "none" builds no samples, the walk and the obstacle
+            guard alone keep particles on the mesh (docs/DESIGN_NOTES.md, "Walls").
         particle_count: Number of particles over all fluids.
         coverage: Fraction of the surface area the "top" patches cover at the start.
         meters_per_unit: Metres per mesh unit; None takes the bounding-box diagonal as 1 m.

@@ -13,17 +13,16 @@ the wall line and the pressure of that pile, pointing along the line, launches t
 
 Each sample b stands for a small area V_b of the wall (the regions are cut into triangles a
 quarter of a smoothing length wide and each contributes its centroid: the midpoint rule), so
-Σ_b V_b f(x_b) is the integral of f over the wall's side of the kernel. A sample acts on a
-particle as a mirror image of the particle itself: mass Ψ_b = ρ0 V_b (Akinci's boundary volume
-times the rest density), the particle's own density and pressure, and its velocity reflected in
-the wall (slip) or reversed (no-slip). The terms, derived in each kernel's docstring, are the
-fluid's own pair terms with that image as the neighbour, so the wall stays consistent with the
-fluid's pressure and viscosity forms.
+Σ_b V_b f(x_b) is the integral of f over the wall's side of the kernel. A sample adds
+Ψ_b W_ib to a particle's density, Ψ_b = ρ0 V_b (Akinci's boundary volume times the rest
+density), and its pressure force is the gradient of the compression energy that share stores,
+so the walls neither make nor lose energy (:func:`eval_wall_forces` derives it;
+:func:`total_energy` measures it). Friction takes the sample as an image of the particle whose
+velocity is reflected in the wall (slip) or reversed (no-slip).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -31,6 +30,7 @@ import numpy as np
 import warp as wp
 from scipy.spatial import cKDTree
 
+from flowtex.indicators import elastic_energy_per_mass
 from flowtex.obstacles import Obstacles
 from flowtex.particles import ParticleModel
 from flowtex.scene import Obstacle
@@ -86,10 +86,6 @@ class WallSampleArrays:
             wall line, shape (B, 3).
         depth: Distance of the sample behind the wall line, shape (B,) [simulation units].
         area: Area the sample stands for, V_b, shape (B,) [simulation units^2].
-        fluid_share: The share of the sample's own kernel on the fluid's side of the walls,
-            :math:`\\gamma_b = \\int_{fluid} W_{poly6}(|x_b - y|) dy`, shape (B,) (:func:`fluid_kernel_share`;
-            None until measured): fluid of density :math:`\\rho` filling that side gives the sample
-            :math:`\\sum_j m_j W_{bj} \\approx \\rho \\gamma_b`.
     """
 
     x: np.ndarray
@@ -97,7 +93,6 @@ class WallSampleArrays:
     inward: np.ndarray
     depth: np.ndarray
     area: np.ndarray
-    fluid_share: np.ndarray | None = None
 
     @staticmethod
     def join(parts: list[WallSampleArrays]) -> WallSampleArrays:
@@ -230,31 +225,7 @@ def scene_wall_samples(surface: Surface, obstacles: list[Obstacle], solids: Obst
     parts = [border_wall_samples(surface, h)]
     if solids is not None:
         parts.append(obstacle_wall_samples(surface, obstacles, solids, h))
-    samples = WallSampleArrays.join(parts)
-    return dataclasses.replace(samples, fluid_share=fluid_kernel_share(surface, samples, solids, h))
-
-
-def fluid_kernel_share(surface: Surface, samples: WallSampleArrays, solids: Obstacles | None, h: float) -> np.ndarray:
-    """:math:`\\gamma_b = \\int W_{poly6}(|x_b - y|) dy` over the fluid's side of the walls, per sample
-    (B,): the walkable faces within a kernel of the samples cut into triangles a quarter of a
-    smoothing length wide, those inside a solid left out, each centroid weighted by its area
-    (the midpoint rule), with the facing rule. A sample on a straight border line has 1/2, one
-    a smoothing length behind it none."""
-    if len(samples) == 0:
-        return np.zeros(0)
-    faces = surface.walkable_faces
-    corners = surface.host_points[surface.host_faces[faces]]
-    center = corners.mean(axis=1)
-    radius = np.linalg.norm(corners - center[:, None], axis=2).max(axis=1)
-    distance, _ = cKDTree(samples.x).query(center)
-    faces = faces[distance <= h + radius]
-    corners = surface.host_points[surface.host_faces[faces]]
-    x, area, owner = triangle_centroids(corners, h / OBSTACLE_SAMPLES_PER_SMOOTHING_LENGTH)
-    face = faces[owner]
-    if solids is not None:
-        free = ~solids.inside(face, _barycentrics(corners[owner], x), x)
-        x, area, face = x[free], area[free], face[free]
-    return area_kernel_sums(x, surface.host_face_normal[face], area, samples.x, samples.normal, h)[0]
+    return WallSampleArrays.join(parts)
 
 
 def wall_kernel_share(samples: WallSampleArrays, x: np.ndarray, normal: np.ndarray,
@@ -263,25 +234,17 @@ def wall_kernel_share(samples: WallSampleArrays, x: np.ndarray, normal: np.ndarr
     facing rule: the share of each point's kernel the walls fill, what :func:`eval_wall_density`
     adds (times ρ0), on the host; and beside it the walls' share Σ_b V_b r W_spiky'(r) of the
     pressure gradient's moment sum (:func:`flowtex.sph.gradient_moment`, also times ρ0)."""
-    return area_kernel_sums(samples.x, samples.normal, samples.area, x, normal, h)
-
-
-def area_kernel_sums(source_x: np.ndarray, source_normal: np.ndarray, source_area: np.ndarray, x: np.ndarray,
-                     normal: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Σ_s A_s W_poly6(|x_i - x_s|) and Σ_s A_s r W_spiky'(r) at points x (N, 3) with normals
-    (N, 3), over small areas A_s at ``source_x`` (S, 3) in planes of normals ``source_normal``
-    (S, 3), with the facing rule, on the host."""
     share, moment = np.zeros(len(x)), np.zeros(len(x))
-    if len(source_x) == 0:
+    if len(samples) == 0:
         return share, moment
     poly6, spiky_grad = poly6_constant(h), spiky_gradient_constant(h)
-    for i, near in enumerate(cKDTree(source_x).query_ball_point(x, h)):
+    for i, near in enumerate(cKDTree(samples.x).query_ball_point(x, h)):
         if near:
             near = np.asarray(near)
-            facing = near[source_normal[near] @ normal[i] >= FACING_COS]
-            r = np.minimum(np.linalg.norm(source_x[facing] - x[i], axis=1), h)
-            share[i] = np.sum(source_area[facing] * poly6 * (h * h - r * r) ** 3)
-            moment[i] = np.sum(source_area[facing] * spiky_grad * (h - r) ** 2 * r)
+            facing = near[samples.normal[near] @ normal[i] >= FACING_COS]
+            r = np.minimum(np.linalg.norm(samples.x[facing] - x[i], axis=1), h)
+            share[i] = np.sum(samples.area[facing] * poly6 * (h * h - r * r) ** 3)
+            moment[i] = np.sum(samples.area[facing] * spiky_grad * (h - r) ** 2 * r)
     return share, moment
 
 
@@ -354,11 +317,7 @@ class WallArrays:
     inward: wp.array(dtype=wp.vec3)
     depth: wp.array(dtype=float)
     area: wp.array(dtype=float)
-    fluid_share: wp.array(dtype=float)
     face_near_wall: wp.array(dtype=wp.int32)
-    # per sample, summed over the fluid every step: Σ_j m_j W_bj, and Σ_j m_j P_j W_bj
-    fluid_weight: wp.array(dtype=float)
-    fluid_pressure: wp.array(dtype=float)
 
 
 @wp.func
@@ -373,18 +332,6 @@ def image_velocity(v: wp.vec3, x_ib: wp.vec3, inward: wp.vec3, depth: float, no_
     return -(depth / ahead) * v
 
 
-@wp.func
-def wall_pressure_term(walls: WallArrays, b: int, rest_density: float):
-    """Wall sample b's own pressure term, the fluid's around it interpolated to the sample
-    (Shepard's normalisation, Adami, Hu & Adams 2012, eq. 27 without its body-force term):
-    :math:`P_b = \\sum_j m_j P_j W_{bj} / \\sum_j m_j W_{bj}`, zero where no fluid reaches the sample.
-    :func:`eval_wall_forces` says why this form."""
-    weight = wp.max(walls.fluid_weight[b], rest_density * walls.fluid_share[b])
-    if weight <= 0.0:
-        return 0.0
-    return walls.fluid_pressure[b] / weight
-
-
 @wp.kernel
 def eval_wall_density(
     walls: WallArrays,
@@ -393,7 +340,6 @@ def eval_wall_density(
     particle_face: wp.array(dtype=wp.int32),
     particle_fluid: wp.array(dtype=wp.int32),
     face_normal: wp.array(dtype=wp.vec3),
-    fluid_mass: wp.array(dtype=float),
     fluid_stiffness: wp.array(dtype=float),
     fluid_rest_density: wp.array(dtype=float),
     h: float,
@@ -414,9 +360,6 @@ def eval_wall_density(
     gradient and for Wendland's, so a particle against a wall has the full kernel's moments, not
     half of them (which the floor MOMENT_MIN would cut); then the viscosity's :math:`\\kappa_i` and
     the pressure term :math:`P_i = p_i / (\\kappa_i \\rho_i^2)` (:func:`flowtex.sph.pressure_term`) of the sums.
-    Then the particle adds itself to each sample's sums :math:`m_i W_{ib}` and :math:`m_i P_i W_{ib}`
-    (``walls.fluid_weight``, ``walls.fluid_pressure``, zeroed before), of which
-    :func:`wall_pressure_term` makes the sample's pressure term.
 
     Thread k is particle ``particle_index[k]``, whose fluid sums sit at k in ``rho_sum``,
     ``moment_sums`` (pressure's, viscosity's), ``kappa`` and ``pressure_term_sum`` (the particle
@@ -448,16 +391,8 @@ def eval_wall_density(
     rho_sum[k] = rho
     kappa[k] = gradient_moment(rho, sums[1])
     pressure = pressure_of(rho, fluid, fluid_stiffness, fluid_rest_density)
-    term = pressure_term(pressure, rho, gradient_moment(rho, sums[0]))
-    pressure_term_sum[k] = term
+    pressure_term_sum[k] = pressure_term(pressure, rho, gradient_moment(rho, sums[0]))
     particle_rho[i] = rho
-    mass = fluid_mass[fluid]
-    for b in wp.hash_grid_query(walls.grid, x, h):
-        r = wp.length(x - walls.x[b])
-        if r < h and counts_as_neighbor(n, walls.normal[b]):
-            w = mass * w_poly6(r, h, poly6)
-            wp.atomic_add(walls.fluid_weight, b, w)
-            wp.atomic_add(walls.fluid_pressure, b, w * term)
 
 
 @wp.kernel
@@ -486,16 +421,26 @@ def eval_wall_forces(
 ):
     """The wall's pressure and friction, added to the fluid's accelerations.
 
-    Each sample b acts as particle i's image: mass :math:`\\Psi_b = \\rho_0 V_b`, i's density,
-    moments and pressure (pressure mirroring, Akinci et al. 2012, sec. 3.3), and
-    :func:`image_velocity`. With the fluid's own pair terms
-    (:func:`flowtex.sph.pressure_pair_accel`), the pressure part is the symmetric form with the
-    image's pressure term equal to i's, :math:`-\\sum_b \\Psi_b (P_i + P_i) \\nabla W_{ib}`,
-    :math:`P_i = p_i/(\\kappa_i \\rho_i^2)`: in fluid of uniform pressure the wall cancels the push
-    of the fluid's half of the kernel exactly, since :math:`\\sum_j m_j \\nabla W_{ij} + \\sum_b
-    \\Psi_b \\nabla W_{ib} = \\rho_0 \\int \\nabla W = 0` over a full kernel. The pair's artificial
-    viscosity, with the image's velocity, damps motion into the wall (slip) or any motion along
-    it too (no-slip, Akinci's boundary friction, eq. 11). For a viscous fluid on a no-slip wall
+    Pressure, from the energy. The fluid's symmetric pressure force is the gradient of the
+    compression energy :math:`E = \\sum_i m_i u(\\rho_i)`, :math:`u'(\\rho) = p/\\rho^2`: moving particle
+    i changes its own density and its neighbours', the pair's two halves :math:`P_i` and
+    :math:`P_j` (:func:`flowtex.sph.pressure_pair_accel`). A wall sample has no density of its own
+    to change; it changes only i's, through the share :math:`\\Psi_b W_{ib}`
+    (:func:`eval_wall_density`), so :math:`-\\frac{1}{m_i}\\partial E/\\partial x_i` gains
+    :math:`-\\sum_b \\Psi_b P_i \\nabla_i W_{ib}` (Akinci et al. 2012, eq. 9 with :math:`p_b = 0`): the
+    pair term with the sample's pressure term zero, :math:`P_i = p_i/(\\kappa_i \\rho_i^2)` divided by
+    i's moment as the fluid's pairs are. Kinetic, gravity's and this compression energy are then
+    conserved together up to the time step's error (:func:`total_energy`; tests/test_walls.py).
+    It pushes i away from the wall as i's density rises towards it. It is half of what would
+    cancel the push of the fluid's half kernel in fluid of uniform pressure, so the row at a
+    wall settles a little closer and denser than the interior (docs/DESIGN_NOTES.md, "Walls",
+    measured); mirroring i's pressure onto the sample, :math:`-\\sum_b \\Psi_b (P_i + P_i) \\nabla W_{ib}`
+    (Akinci's pressure mirroring), or taking the fluid's pressure round the sample (Adami et al.
+    2012) balances that push but is no energy's gradient, and measured it gives energy.
+
+    Friction. The pair's artificial viscosity, with the image's velocity
+    (:func:`image_velocity`), damps motion into the wall (slip) or any motion along it too
+    (no-slip, Akinci's boundary friction, eq. 11). For a viscous fluid on a no-slip wall
     Morris's laminar term (:func:`flowtex.sph.viscosity_pair_weight`, the image's viscosity and
     :math:`\\kappa \\rho` i's) with the image's velocity holds the velocity at the wall line to zero
     (Morris, Fox & Zhu 1997); its weights join the particle's fluid sum ``viscous_sums[k]``, and
@@ -525,8 +470,8 @@ def eval_wall_forces(
         if r < h and counts_as_neighbor(n, walls.normal[b]):
             mass = rest * walls.area[b]
             v_b = image_velocity(v, x_ib, walls.inward[b], walls.depth[b], no_slip, h)
-            pressure_accel += pressure_pair_accel(x_ib, v - v_b, term, wall_pressure_term(walls, b, rest), rho, rho, mass,
-                                                  sound, h, spiky_grad, artificial_viscosity)
+            pressure_accel += pressure_pair_accel(x_ib, v - v_b, term, 0.0, rho, rho, mass, sound, h, spiky_grad,
+                                                  artificial_viscosity)
             if viscous:
                 w = viscosity_pair_weight(r, nu, nu, weight, weight, mass, h, wendland_grad)
                 viscous_accel += w * (in_plane(v_b, n) - v)
@@ -569,9 +514,6 @@ class Walls:
         arrays.inward = wp.array(samples.inward, dtype=wp.vec3, device=device)
         arrays.depth = wp.array(samples.depth, dtype=float, device=device)
         arrays.area = wp.array(samples.area, dtype=float, device=device)
-        arrays.fluid_share = wp.array(samples.fluid_share, dtype=float, device=device)
-        arrays.fluid_weight = wp.zeros(len(samples), dtype=float, device=device)
-        arrays.fluid_pressure = wp.zeros(len(samples), dtype=float, device=device)
         arrays.face_near_wall = wp.array(_faces_near(surface, samples, h), dtype=wp.int32, device=device)
         grid = surface.hash_grid(h)
         grid.build(arrays.x, h)
@@ -583,14 +525,12 @@ class Walls:
                     spiky_grad: float, wendland_grad: float) -> None:
         """Adds the wall's density and moments to the fluid's sums (thread k is particle
         ``particle_index[k]``) and recomputes their kappa and pressure term; the state's
-        densities follow, and the samples' sums of the fluid around them."""
-        self.arrays.fluid_weight.zero_()
-        self.arrays.fluid_pressure.zero_()
+        densities follow."""
         wp.launch(eval_wall_density, dim=particles.particle_count,
                   inputs=[self.arrays, particle_index, state.particle_x, state.particle_face,
-                          particles.particle_fluid, self.surface.face_normal, particles.fluid_mass,
-                          particles.fluid_stiffness, particles.fluid_rest_density, particles.smoothing_length,
-                          poly6, spiky_grad, wendland_grad],
+                          particles.particle_fluid, self.surface.face_normal, particles.fluid_stiffness,
+                          particles.fluid_rest_density, particles.smoothing_length, poly6, spiky_grad,
+                          wendland_grad],
                   outputs=[rho_sum, moment_sums, kappa, pressure_term_sum, state.particle_rho],
                   device=self.surface.device)
 
@@ -608,3 +548,34 @@ class Walls:
                           int(self.no_slip), particles.smoothing_length, spiky_grad, wendland_grad,
                           artificial_viscosity],
                   outputs=[particle_accel, viscous_sums, viscous_rate], device=self.surface.device)
+
+
+def total_energy(simulation) -> dict[str, float]:
+    """A neighbour-solver simulation's energies [mass x (simulation units/s)^2]: kinetic, gravity's
+    potential (the model unturned) and compression, at the densities of the last step's density
+    pass (the walls' share in them, which is all the walls store), and their sum, which a
+    frictionless run conserves up to the time step's error. The pressure pushes with
+    :math:`p / (\\kappa \\rho^2)` (:func:`flowtex.sph.pressure_term`), so the compression energy it
+    releases is :math:`\\sum_i m_i u(\\rho_i) / \\kappa_i`, each compressed particle's :math:`\\kappa_i` read
+    back from its pressure term."""
+    particles, state, solver = simulation.particles, simulation.state, simulation.solver
+    constants = particles.host_fluid
+    fluid = particles.particle_fluid.numpy()
+    mass = constants.mass[fluid].astype(np.float64)
+    v = state.particle_v.numpy().astype(np.float64)
+    x = state.particle_x.numpy().astype(np.float64)
+    rho = state.particle_rho.numpy().astype(np.float64)
+    rest, stiffness = constants.rest_density[fluid], constants.stiffness[fluid]
+    pressure = stiffness * np.maximum(rho - rest, 0.0)
+    compressed = pressure > 0.0
+    # the pressure terms sit in particle order with neighbour lists, in cell order when sorted
+    term = np.empty_like(rho)
+    order = np.arange(len(rho)) if solver.sorted_cells is None else solver.sorted_cells.arrays.sorted_particle.numpy()
+    term[order] = solver.particle_pressure_term.numpy()
+    kappa = np.ones_like(rho)
+    kappa[compressed] = pressure[compressed] / (term[compressed] * rho[compressed] ** 2)
+    energies = {"kinetic": 0.5 * float(mass @ np.sum(v * v, axis=1)),
+                "potential": -float(mass @ (x @ simulation.gravity_world)),
+                "compression": float(mass @ (elastic_energy_per_mass(rho, rest, stiffness) / kappa))}
+    energies["total"] = sum(energies.values())
+    return energies

@@ -169,10 +169,11 @@ def test_fluid_on_a_slanted_open_border_runs_along_it_into_the_low_corner_and_se
     speed = np.linalg.norm(simulation.state.particle_v.numpy(), axis=1)
 
     assert simulation.stats.lost_particles == 0
-    # without wall samples (the default wall = "none") the walk's slip holds it on the border line
-    # itself (measured on f71b8d0: mean x = -0.30 and mean speed 0.005 of the terminal speed after
-    # 2.5 s; after issue 16's core and walk, mean x = -0.29 after 3 s)
-    assert np.mean(x[:, 1] < -0.5 + 1e-4) > 0.2
+    # the border's wall samples (the default wall = "slip") hold it off the border line, where
+    # without them the walk's slip held most of it (measured after 3 s: 1.2% of the particles on
+    # the line, mean x = -0.36 and mean speed 0.014 of the terminal speed; with wall = "none"
+    # 62% on the line, mean x = -0.29, 0.002)
+    assert np.mean(x[:, 1] < -0.5 + 1e-4) < 0.1
     assert x[:, 0].mean() < -0.25
     terminal_speed = float(simulation.particles.host_fluid.terminal_speed[0])
     assert speed.mean() < 0.05 * terminal_speed

@@ -1,7 +1,8 @@
 """Walls: boundary samples fill the kernel behind open borders and obstacle outlines, so a particle
-at a wall has the interior's density, fluid at rest stays at rest, the wall pushes back against
-motion into it, a no-slip channel follows Poiseuille's profile, and a collapsing column never
-runs faster than its released potential energy allows."""
+at a wall has the interior's density, compressed fluid released against a wall stays off it,
+the wall pushes back against motion into it, a no-slip channel follows Poiseuille's profile, a
+collapsing column never runs faster than its released potential energy allows, and a
+frictionless one never gains energy."""
 
 import dataclasses
 
@@ -19,7 +20,7 @@ from flowtex.solvers.neighbor import SolverNeighbor
 from flowtex.sph import poly6_constant
 from flowtex.surface import Surface
 from flowtex.validation import _locate_on_rectangle, _with_sound_speed, poiseuille_velocity
-from flowtex.walls import border_wall_samples, triangle_centroids
+from flowtex.walls import border_wall_samples, total_energy, triangle_centroids
 
 ROW = np.sqrt(3.0) / 2.0  # row spacing of a hexagonal lattice, in spacings
 
@@ -139,28 +140,31 @@ def test_particle_at_rest_next_to_a_wall_has_the_interior_density(device):
         assert rho[middle & (rows == row)] == pytest.approx(interior, rel=0.02)
 
 
-def test_fluid_at_rest_against_a_wall_feels_no_force_from_it(device):
-    # compressed 5%, with no gravity: a uniform pressure, whose gradient is zero everywhere
+def test_compressed_fluid_released_against_a_wall_stays_off_it(device):
+    # compressed 5%, with no gravity: the layer relaxes upwards, and the wall must hold its first
+    # row where it was, half a row above the wall line, at the interior's density
     simulation, xy, spacing = resting_layer(device, compression=1.05, gravity=(0.0, 0.0, 0.0))
-    solver = simulation.solver
-    accel = solver.particle_accel.numpy()
-    # the pressure force's scale, what half a kernel of fluid pushes with: 2 p / (kappa rho h)
-    # = 2 P rho / h with P = p / (kappa rho^2) the pressure term (flowtex.sph.pressure_term),
-    # read in the interior (the paper's eq. 6 pushed with half of it, p / (rho h))
-    interior = (np.abs(xy[:, 0]) < 0.25) & (np.abs(xy[:, 1] + 0.4) < spacing)
-    scale = 2.0 * np.mean(solver.particle_pressure_term.numpy()[interior]
-                          * simulation.state.particle_rho.numpy()[interior]) / simulation.particles.smoothing_length
-    near_bottom = (xy[:, 1] < -0.5 + 2 * spacing) & (np.abs(xy[:, 0]) < 0.4)
-    # measured: the two rows nearest the wall feel 0.033 of it on average and 0.083 at most;
-    # without the wall 0.48 on average, into it, and 0.53 at most
-    assert abs(accel[near_bottom, 1].mean()) < 0.05 * scale
-    assert np.linalg.norm(accel[near_bottom], axis=1).max() < 0.25 * scale
+    rows = np.round((xy[:, 1] + 0.5) / (ROW * spacing) - 0.5).astype(int)
+    middle = np.abs(xy[:, 0]) < 0.25
+    first, interior = middle & (rows == 0), middle & (rows == 4)
+    lowest = []
+    for frame in range(12):
+        simulation.advance_frame(frame)
+        lowest.append(float(simulation.state.particle_x.numpy()[first, 1].min()) + 0.5)
+    rho = simulation.state.particle_rho.numpy()
+    # measured: the first row dips from 0.43 to 0.26 spacings above the line while the layer
+    # relaxes (its wall pushes with its own pressure only: flowtex.walls.eval_wall_forces) and
+    # is back at 0.41 after 0.5 s, its density 0.9997 of the interior's; without the wall it
+    # falls onto the line (0.05 spacings) at 0.79 of the interior's density
+    assert min(lowest) > 0.2 * spacing and lowest[-1] > 0.35 * spacing
+    assert rho[first].mean() == pytest.approx(rho[interior].mean(), rel=0.02)
 
 
 def test_wall_pushes_back_against_motion_into_it_and_slip_lets_motion_along_it_be(device):
+    # the acceleration the motion adds to that of the layer at rest: the wall's resistance
     accels = {}
     for wall in ("slip", "no_slip"):
-        for direction in ((0.0, -1.0), (1.0, 0.0)):
+        for direction in ((0.0, 0.0), (0.0, -1.0), (1.0, 0.0)):
             simulation, xy, spacing = resting_layer(device, compression=1.05, gravity=(0.0, 0.0, 0.0), wall=wall)
             velocity = np.zeros((len(xy), 3))
             velocity[:, :2] = direction
@@ -169,6 +173,9 @@ def test_wall_pushes_back_against_motion_into_it_and_slip_lets_motion_along_it_b
             solver.step(simulation.state, simulation.next_state, simulation.control)
             bottom = (xy[:, 1] < -0.5 + spacing) & (np.abs(xy[:, 0]) < 0.4)
             accels[wall, direction] = solver.particle_accel.numpy()[bottom, :2].mean(axis=0)
+    accels = {(wall, direction): accel - accels[wall, (0.0, 0.0)] for (wall, direction), accel in accels.items()}
+    # measured: moving into the wall adds 2.53 (slip) and 2.46 (no-slip) pushing out; along it
+    # a slip wall adds nothing and a no-slip wall brakes with 0.39
     for wall in ("slip", "no_slip"):
         assert accels[wall, (0.0, -1.0)][1] > 0.0  # moving into the wall: pushed back out
     # moving along the wall: a slip wall takes nothing from it, a no-slip wall brakes it
@@ -225,7 +232,7 @@ def test_no_slip_walls_give_the_poiseuille_profile_and_slip_walls_do_not(device)
 
 
 def test_wall_option_is_checked_and_read_from_a_scene_file(tmp_path):
-    assert Scene().wall == "none"
+    assert Scene().wall == "slip"
     with pytest.raises(FlowtexError, match=r"wall = \"sticky\" is not allowed; must be one of none, slip, no_slip"):
         Scene(wall="sticky").validate()
     path = tmp_path / "scene.toml"
@@ -243,8 +250,8 @@ def test_closed_surface_without_obstacles_builds_no_wall_and_a_plane_walls_its_b
     assert simulation.solver.walls is None and simulation.solver.diagnostics()["wall_samples"] == 0
     assert not any(name.startswith("wall") for name in simulation.passes)
     plane_lattice = hexagonal_lattice((-0.1, -0.1), (0.1, 0.1), spacing)
-    assert lattice_simulation(device, plane_lattice, Scene(), spacing).solver.walls is None  # walls are opt-in
-    simulation = lattice_simulation(device, plane_lattice, Scene(wall="slip"), spacing)
+    assert lattice_simulation(device, plane_lattice, Scene(wall="none"), spacing).solver.walls is None
+    simulation = lattice_simulation(device, plane_lattice, Scene(), spacing)  # slip walls by default
     assert simulation.solver.walls is not None
     assert simulation.solver.passes[1:3] == ["density", "wall_density"] and "wall_forces" in simulation.solver.passes
 
@@ -252,43 +259,69 @@ def test_closed_surface_without_obstacles_builds_no_wall_and_a_plane_walls_its_b
 # --- a collapsing column never outruns its potential energy --------------------------------------
 
 
-def collapse_speeds(device, corner, obstacles, wall="slip", frames=24):
+BORDER_CORNER = ((-0.5, -0.5), [])
+# the column stands on one box and beside another, away from the mesh's borders
+OBSTACLE_CORNER = ((-0.3, -0.2), [Obstacle(kind="box", lower=(-1.0, -1.0, -1.0), upper=(-0.3, 1.0, 1.0)),
+                                  Obstacle(kind="box", lower=(-1.0, -1.0, -1.0), upper=(1.0, -0.2, 1.0))])
+# A frictionless column's total energy may exceed its start by this share of the potential energy
+# it released: the explicit step's error (measured below, flowtex.walls.total_energy).
+ENERGY_MARGIN = 0.02
+
+
+def collapse(device, corner, obstacles, fluid: Fluid, frames=24):
     """A column 0.1 wide and 0.4 high of paint at rest in the corner ``corner`` of walls, let go;
     returns each frame's largest speed over sqrt(2 g dh), dh the highest particle's height above
-    the corner's floor."""
+    the corner's floor, and its total energy's rise since the start over the potential energy
+    released (the most over the run)."""
     spacing = 0.02
     xy = hexagonal_lattice(corner, (corner[0] + 0.1, corner[1] + 0.4), spacing)
-    scene = Scene(fluids=[Fluid()], obstacles=obstacles, fps=24.0, wall=wall)
+    scene = Scene(fluids=[fluid], obstacles=obstacles, fps=24.0)
     simulation = lattice_simulation(device, xy, scene, spacing)
     g = float(np.linalg.norm(simulation.gravity_world))
     drop = float(simulation.state.particle_x.numpy()[:, 1].max()) - corner[1] / simulation.surface.stats.length_unit
     bound = np.sqrt(2.0 * g * drop)
-    ratios = []
+    # a step of no time evaluates the start's densities, whose compression the energy counts
+    simulation.solver.step(simulation.state, simulation.next_state, simulation.control)
+    start = total_energy(simulation)
+    ratios, energies = [], []
     for frame in range(frames):
         simulation.advance_frame(frame)
         ratios.append(float(np.linalg.norm(simulation.state.particle_v.numpy(), axis=1).max()) / bound)
-    return np.array(ratios), simulation
+        energies.append(total_energy(simulation))
+    released = max(start["potential"] - e["potential"] for e in energies)
+    rise = np.array([e["total"] - start["total"] for e in energies]) / released
+    return np.array(ratios), rise, simulation
 
 
 def test_column_collapsing_beside_an_open_border_never_outruns_its_potential_energy(device):
-    ratios, simulation = collapse_speeds(device, (-0.5, -0.5), [])
-    # measured: at most 0.31 of the bound (0.29 without walls: with the substrate's drag this
-    # column does not reach the speeds a border used to inject; benchmarks/wall_speed.py runs
-    # the frictionless one)
+    ratios, _, simulation = collapse(device, *BORDER_CORNER, Fluid())
+    # measured: at most 0.33 of the bound (0.29 without walls: with the substrate's drag this
+    # column does not reach the speeds a border used to inject; frictionless, below)
     assert ratios.max() < 1.0
     assert simulation.stats.lost_particles == 0
 
 
 def test_column_collapsing_beside_obstacles_never_outruns_its_potential_energy(device):
-    # the column stands on one box and beside another, away from the mesh's borders
-    walls = [Obstacle(kind="box", lower=(-1.0, -1.0, -1.0), upper=(-0.3, 1.0, 1.0)),
-             Obstacle(kind="box", lower=(-1.0, -1.0, -1.0), upper=(1.0, -0.2, 1.0))]
-    ratios, simulation = collapse_speeds(device, (-0.3, -0.2), walls)
-    # measured: at most 0.32 of the bound, where the obstacle guard alone let particles pinned on
+    ratios, _, simulation = collapse(device, *OBSTACLE_CORNER, Fluid())
+    # measured: at most 0.36 of the bound, where the obstacle guard alone let particles pinned on
     # the outline gather 1.26 times it
     assert ratios.max() < 1.0
     x = simulation.state.particle_x.numpy() * simulation.surface.stats.length_unit
     assert x[:, 0].min() >= -0.3 - 1e-5 and x[:, 1].min() >= -0.2 - 1e-5
+
+
+@pytest.mark.parametrize("corner", [BORDER_CORNER, OBSTACLE_CORNER], ids=["border", "obstacles"])
+def test_frictionless_column_collapsing_beside_walls_never_gains_energy(device, corner):
+    # no drag and no viscosity: only the artificial viscosity, the walk and the guard take energy
+    # out, and nothing may put any in. Measured, the most the total rose over the released
+    # energy: border -0.012 (-0.012 at half the step), obstacles +0.008 (-0.023 at half the step:
+    # the rise is the step's error). The wall forms that are no energy's gradient rose over the
+    # margin: the sample's pressure mirrored from the particle +0.087 (border) and +1.02
+    # (obstacles), interpolated from the fluid round it (Adami 2012) +0.050 and +0.070, and
+    # without walls the border launched particles, +31
+    _, rise, simulation = collapse(device, *corner, Fluid(drag=0.0))
+    assert rise.max() < ENERGY_MARGIN
+    assert simulation.stats.lost_particles == 0
 
 
 def test_sorted_cells_add_the_same_walls_as_neighbour_lists(device):
