@@ -255,8 +255,9 @@ class Scene:
             (flowtex/adhesion.py); None is wettable everywhere. It needs a fluid with an
             adhesion above 0.
         base_texture: The asset's colour texture, in its own UVs, that the ``composite`` map
-            lays the dye over, in place of every material's; None takes the materials' own
-            (an OBJ without a material file has none).
+            lays the dye over, in place of every material's; ``name.<UDIM>.png`` names a UDIM
+            set, each face reading its own tile's image; None takes the materials' own (an OBJ
+            without a material file has none).
         absorbency: A greyscale image in the bake UVs, like an obstacle mask: white is porous,
             black sealed; the film soaks in at the value times ``absorption_rate`` (flowtex/film.py).
             None, the default, soaks nothing in and builds no absorption.
@@ -287,7 +288,7 @@ class Scene:
     map_formats: dict[str, str] = _declare(ChoiceByName(MAP_NAMES, FORMATS), factory=dict)
     normal_convention: Literal["opengl", "directx"] = _declare(Choice(NORMAL_CONVENTIONS), "opengl")
     base_roughness: float = _declare(Real(0.0, 1.0), 0.5)
-    base_texture: Path | None = _declare(Maybe(ImageFile()), None)
+    base_texture: Path | None = _declare(Maybe(ImageFile(udim=True)), None)
     wettability: Path | None = _declare(Maybe(ImageFile()), None)
     udim: Literal["auto", "on", "off"] = _declare(Choice(UDIM_MODES), "auto")
     absorbency: Path | None = _declare(Maybe(ImageFile()), None)

@@ -19,12 +19,24 @@ def test_there_are_samples():
     assert len(SAMPLES) >= 3
 
 
+def sample_mesh(path: Path):
+    """The mesh a sample's ``# mesh:`` line names (relative to the repository), where it is
+    there, else the gallery's UV sphere: a source placed on that mesh must cover part of it."""
+    for line in path.read_text().splitlines():
+        if line.startswith("# mesh:"):
+            mesh = path.parent.parent / line[len("# mesh:"):].strip()
+            if mesh.is_file():
+                return mesh
+    return uv_sphere()
+
+
 @pytest.mark.parametrize("path", SAMPLES, ids=lambda p: p.stem)
 def test_sample_scene_loads_and_bakes(path, tmp_path):
     scene = load_scene(path)
     assert path.read_text().startswith("# "), "each sample says in one line what it shows"
-    scene.frames, scene.resolution, scene.particle_count, scene.field_resolution = 2, 48, 150, 64
-    result = bake(uv_sphere(), scene, out_dir=tmp_path, device="cpu")
+    # "auto": a field map below what its kernels need makes the bake "unstable" (flowtex.indicators)
+    scene.frames, scene.resolution, scene.particle_count, scene.field_resolution = 2, 48, 150, "auto"
+    result = bake(sample_mesh(path), scene, out_dir=tmp_path, device="cpu")
     assert result.report["status"] == "finished"
     assert ("rotation" in result.report["passes"]) == (scene.rotation is not None)
     assert ("obstacles" in result.report["passes"]) == bool(scene.obstacles)
@@ -366,3 +378,21 @@ def test_base_texture_path_is_relative_to_the_scene_file(tmp_path):
     Image.new("RGB", (2, 2), "red").save(tmp_path / "textures" / "base.png")
     scene = load_scene(write(tmp_path, 'base_texture = "textures/base.png"\n'))
     assert Path(scene.base_texture) == tmp_path / "textures" / "base.png"
+
+
+def test_a_base_texture_names_a_udim_set_by_its_tiles_files(tmp_path):
+    from PIL import Image
+
+    for tile in (1001, 1012):
+        Image.new("RGB", (2, 2), "red").save(tmp_path / f"albedo.{tile}.png")
+    scene = load_scene(write(tmp_path, 'base_texture = "albedo.<UDIM>.png"\n'))
+    assert Path(scene.base_texture) == tmp_path / "albedo.<UDIM>.png"
+    with pytest.raises(FlowtexError, match="base_texture = .* names a UDIM set with no tiles' files: "):
+        Scene(base_texture=tmp_path / "colour.<UDIM>.png").validate()
+    (tmp_path / "albedo.1002.png").write_text("not an image")
+    with pytest.raises(FlowtexError, match="is not an image Pillow can read .*albedo.1002.png"):
+        Scene(base_texture=tmp_path / "albedo.<UDIM>.png").validate()
+    # a mask's image is one file, never a set
+    with pytest.raises(FlowtexError, match="names a missing file"):
+        Scene(fluids=[_fluid("a", source=_source(kind="mask", image=tmp_path / "albedo.<UDIM>.png"))]).validate()
+
