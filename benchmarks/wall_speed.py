@@ -6,10 +6,13 @@ unit plane (open borders), the same column in a corner of two box obstacles, and
 down the sides of the open box cube_no_bottom.obj onto its rim (needs FLOWTEX_TEST_MESHES). Each
 runs with the default drag (15/s) and frictionless (drag 0), on slip and no-slip walls. Printed
 per run: the largest speed over sqrt(2 g dh) in any frame (dh: the highest particle's start above
-the lowest point it can reach), its frame, and the largest kinetic energy over the potential
-energy released so far (the exact bound: 1 or less).
+the lowest point it can reach), its frame, the largest kinetic energy over the potential
+energy released so far, and the largest rise of the total energy (kinetic, gravity's and
+compression, flowtex.walls.total_energy) since the start over the potential energy released
+(0 or less where nothing makes energy, up to the time step's error).
 
-    PYTHONPATH=. python3 benchmarks/wall_speed.py [--frames 36] [--drag 15 0] [--cases border obstacle cube]
+    PYTHONPATH=. python3 benchmarks/wall_speed.py [--frames 36] [--drag 15 0] [--walls slip no_slip none]
+        [--cases border obstacle cube]
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from flowtex.scene import Fluid, Obstacle, Scene, Source
 from flowtex.simulation import Simulation
 from flowtex.surface import Surface
 from flowtex.validation import _locate_on_rectangle
+from flowtex.walls import total_energy
 
 SPACING = 0.0125
 CORNERS = {"border": ((-0.5, -0.5), []),
@@ -63,7 +67,10 @@ def measure(simulation: Simulation, floor: float, frames: int) -> dict:
     g = float(np.linalg.norm(simulation.gravity_world))
     y0 = simulation.state.particle_x.numpy()[:, 1].copy()
     bound = np.sqrt(2.0 * g * (y0.max() - floor))
-    ratios, energy = [], []
+    ratios, energy, totals = [], [], []
+    # a step of no time evaluates the start's densities, whose compression the total counts
+    simulation.solver.step(simulation.state, simulation.next_state, simulation.control)
+    total_start = total_energy(simulation)
     start = time.perf_counter()
     for frame in range(frames):
         simulation.advance_frame(frame)
@@ -71,8 +78,11 @@ def measure(simulation: Simulation, floor: float, frames: int) -> dict:
         released = g * np.sum(y0 - simulation.state.particle_x.numpy()[:, 1])
         ratios.append(np.linalg.norm(v, axis=1).max() / bound)
         energy.append(0.5 * np.sum(v * v) / released if released > 0 else 0.0)
+        totals.append(total_energy(simulation))
+    released_most = max(total_start["potential"] - e["potential"] for e in totals)
+    rise = max(e["total"] - total_start["total"] for e in totals) / released_most
     return {"max_speed_ratio": max(ratios), "frame": int(np.argmax(ratios)), "energy_ratio": max(energy[2:]),
-            "steps": simulation.stats.steps, "seconds": time.perf_counter() - start}
+            "energy_rise": rise, "steps": simulation.stats.steps, "seconds": time.perf_counter() - start}
 
 
 def main() -> None:
@@ -82,8 +92,9 @@ def main() -> None:
     parser.add_argument("--walls", nargs="+", default=["slip", "no_slip"])
     parser.add_argument("--cases", nargs="+", default=["border", "obstacle", "cube"])
     args = parser.parse_args()
-    print("| case | drag [1/s] | wall | max speed / sqrt(2 g dh) | frame | max KE / released PE (from frame 2) | steps | s |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| case | drag [1/s] | wall | max speed / sqrt(2 g dh) | frame | max KE / released PE (from frame 2) "
+          "| max total energy rise / released PE | steps | s |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for case in args.cases:
         for drag in args.drag:
             for wall in args.walls:
@@ -91,7 +102,7 @@ def main() -> None:
                     column(case, drag, wall, args.frames)
                 r = measure(simulation, floor, args.frames)
                 print(f"| {case} | {drag:g} | {wall} | {r['max_speed_ratio']:.2f} | {r['frame']} | "
-                      f"{r['energy_ratio']:.2f} | {r['steps']} | {r['seconds']:.0f} |", flush=True)
+                      f"{r['energy_ratio']:.2f} | {r['energy_rise']:+.3f} | {r['steps']} | {r['seconds']:.0f} |", flush=True)
 
 
 if __name__ == "__main__":
