@@ -222,7 +222,7 @@ def test_no_slip_walls_give_the_poiseuille_profile_and_slip_walls_do_not(device)
     # paper's Laplacian, whose weakness the validation case's frozen walls shared: 9.8%)
     assert error < 0.15
     # half a row from the wall the exact speed is 4 y/L (1 - y/L) u_max = 0.16 u_max (measured:
-    # 0.20, 0.22 with the paper's Laplacian; 3.3 on slip walls, where the whole slug runs free)
+    # 0.20, 0.22 with the paper's Laplacian; 3.6 on slip walls, where the whole slug runs free)
     assert wall_speed < 0.3
     slip_error, slip_wall_speed = channel_run(device, "slip")
     assert slip_error > 5 * error and slip_wall_speed > 1.0
