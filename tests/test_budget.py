@@ -94,8 +94,8 @@ def test_field_solver_allocates_what_the_budget_counts(sphere):
 
 
 def test_estimate_counts_walls_only_when_the_scene_has_them():
-    plain = budget.estimate_bake_memory(Scene(particle_count=1000), 100)["solver_scratch"]
-    walled = budget.estimate_bake_memory(Scene(particle_count=1000, wall="slip"), 100)["solver_scratch"]
+    plain = budget.estimate_bake_memory(Scene(particle_count=1000, wall="none"), 100)["solver_scratch"]
+    walled = budget.estimate_bake_memory(Scene(particle_count=1000), 100)["solver_scratch"]  # slip by default
     assert walled - plain == 1000 * budget.WALL_SOLVER_BYTES
 
 
