@@ -427,16 +427,16 @@ def eval_wall_forces(
     :math:`P_j` (:func:`flowtex.sph.pressure_pair_accel`). A wall sample has no density of its own
     to change; it changes only i's, through the share :math:`\\Psi_b W_{ib}`
     (:func:`eval_wall_density`), so :math:`-\\frac{1}{m_i}\\partial E/\\partial x_i` gains
-    :math:`-\\sum_b \\Psi_b P_i \\nabla_i W_{ib}` (Akinci et al. 2012, eq. 9 with :math:`p_b = 0`): the
+    :math:`-\\sum_b \\Psi_b P_i \\nabla_i W_{ib}` (Akinci et al. 2012's boundary force): the
     pair term with the sample's pressure term zero, :math:`P_i = p_i/(\\kappa_i \\rho_i^2)` divided by
     i's moment as the fluid's pairs are. Kinetic, gravity's and this compression energy are then
     conserved together up to the time step's error (:func:`total_energy`; tests/test_walls.py).
     It pushes i away from the wall as i's density rises towards it. It is half of what would
     cancel the push of the fluid's half kernel in fluid of uniform pressure, so the row at a
     wall settles a little closer and denser than the interior (docs/DESIGN_NOTES.md, "Walls",
-    measured); mirroring i's pressure onto the sample, :math:`-\\sum_b \\Psi_b (P_i + P_i) \\nabla W_{ib}`
-    (Akinci's pressure mirroring), or taking the fluid's pressure round the sample (Adami et al.
-    2012) balances that push but is no energy's gradient, and measured it gives energy.
+    measured); mirroring i's pressure onto the sample in the symmetric pair term,
+    :math:`-\\sum_b \\Psi_b (P_i + P_i) \\nabla W_{ib}`, or taking the fluid's pressure round the sample
+    (Adami et al. 2012) balances that push but is no energy's gradient, and measured it gives energy.
 
     Friction. The pair's artificial viscosity, with the image's velocity
     (:func:`image_velocity`), damps motion into the wall (slip) or any motion along it too
