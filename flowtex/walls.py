@@ -13,12 +13,12 @@ the wall line and the pressure of that pile, pointing along the line, launches t
 
 Each sample b stands for a small area V_b of the wall (the regions are cut into triangles a
 quarter of a smoothing length wide and each contributes its centroid: the midpoint rule), so
-Σ_b V_b f(x_b) is the integral of f over the wall's side of the kernel. A sample acts on a
-particle as a mirror image of the particle itself: mass Ψ_b = ρ0 V_b (Akinci's boundary volume
-times the rest density), the particle's own density and pressure, and its velocity reflected in
-the wall (slip) or reversed (no-slip). The terms, derived in each kernel's docstring, are the
-fluid's own pair terms with that image as the neighbour, so the wall stays consistent with the
-fluid's pressure and viscosity forms.
+Σ_b V_b f(x_b) is the integral of f over the wall's side of the kernel. A sample adds
+Ψ_b W_ib to a particle's density, Ψ_b = ρ0 V_b (Akinci's boundary volume times the rest
+density), and its pressure force is the gradient of the compression energy that share stores,
+so the walls neither make nor lose energy (:func:`eval_wall_forces` derives it;
+:func:`total_energy` measures it). Friction takes the sample as an image of the particle whose
+velocity is reflected in the wall (slip) or reversed (no-slip).
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ import numpy as np
 import warp as wp
 from scipy.spatial import cKDTree
 
+from flowtex.indicators import elastic_energy_per_mass
 from flowtex.obstacles import Obstacles
 from flowtex.particles import ParticleModel
 from flowtex.scene import Obstacle
@@ -420,16 +421,26 @@ def eval_wall_forces(
 ):
     """The wall's pressure and friction, added to the fluid's accelerations.
 
-    Each sample b acts as particle i's image: mass :math:`\\Psi_b = \\rho_0 V_b`, i's density,
-    moments and pressure (pressure mirroring, Akinci et al. 2012, sec. 3.3), and
-    :func:`image_velocity`. With the fluid's own pair terms
-    (:func:`flowtex.sph.pressure_pair_accel`), the pressure part is the symmetric form with the
-    image's pressure term equal to i's, :math:`-\\sum_b \\Psi_b (P_i + P_i) \\nabla W_{ib}`,
-    :math:`P_i = p_i/(\\kappa_i \\rho_i^2)`: in fluid of uniform pressure the wall cancels the push
-    of the fluid's half of the kernel exactly, since :math:`\\sum_j m_j \\nabla W_{ij} + \\sum_b
-    \\Psi_b \\nabla W_{ib} = \\rho_0 \\int \\nabla W = 0` over a full kernel. The pair's artificial
-    viscosity, with the image's velocity, damps motion into the wall (slip) or any motion along
-    it too (no-slip, Akinci's boundary friction, eq. 11). For a viscous fluid on a no-slip wall
+    Pressure, from the energy. The fluid's symmetric pressure force is the gradient of the
+    compression energy :math:`E = \\sum_i m_i u(\\rho_i)`, :math:`u'(\\rho) = p/\\rho^2`: moving particle
+    i changes its own density and its neighbours', the pair's two halves :math:`P_i` and
+    :math:`P_j` (:func:`flowtex.sph.pressure_pair_accel`). A wall sample has no density of its own
+    to change; it changes only i's, through the share :math:`\\Psi_b W_{ib}`
+    (:func:`eval_wall_density`), so :math:`-\\frac{1}{m_i}\\partial E/\\partial x_i` gains
+    :math:`-\\sum_b \\Psi_b P_i \\nabla_i W_{ib}` (Akinci et al. 2012's boundary force): the
+    pair term with the sample's pressure term zero, :math:`P_i = p_i/(\\kappa_i \\rho_i^2)` divided by
+    i's moment as the fluid's pairs are. Kinetic, gravity's and this compression energy are then
+    conserved together up to the time step's error (:func:`total_energy`; tests/test_walls.py).
+    It pushes i away from the wall as i's density rises towards it. It is half of what would
+    cancel the push of the fluid's half kernel in fluid of uniform pressure, so the row at a
+    wall settles a little closer and denser than the interior (docs/DESIGN_NOTES.md, "Walls",
+    measured); mirroring i's pressure onto the sample in the symmetric pair term,
+    :math:`-\\sum_b \\Psi_b (P_i + P_i) \\nabla W_{ib}`, or taking the fluid's pressure round the sample
+    (Adami et al. 2012) balances that push but is no energy's gradient, and measured it gives energy.
+
+    Friction. The pair's artificial viscosity, with the image's velocity
+    (:func:`image_velocity`), damps motion into the wall (slip) or any motion along it too
+    (no-slip, Akinci's boundary friction, eq. 11). For a viscous fluid on a no-slip wall
     Morris's laminar term (:func:`flowtex.sph.viscosity_pair_weight`, the image's viscosity and
     :math:`\\kappa \\rho` i's) with the image's velocity holds the velocity at the wall line to zero
     (Morris, Fox & Zhu 1997); its weights join the particle's fluid sum ``viscous_sums[k]``, and
@@ -459,7 +470,7 @@ def eval_wall_forces(
         if r < h and counts_as_neighbor(n, walls.normal[b]):
             mass = rest * walls.area[b]
             v_b = image_velocity(v, x_ib, walls.inward[b], walls.depth[b], no_slip, h)
-            pressure_accel += pressure_pair_accel(x_ib, v - v_b, term, term, rho, rho, mass, sound, h, spiky_grad,
+            pressure_accel += pressure_pair_accel(x_ib, v - v_b, term, 0.0, rho, rho, mass, sound, h, spiky_grad,
                                                   artificial_viscosity)
             if viscous:
                 w = viscosity_pair_weight(r, nu, nu, weight, weight, mass, h, wendland_grad)
@@ -537,3 +548,34 @@ class Walls:
                           int(self.no_slip), particles.smoothing_length, spiky_grad, wendland_grad,
                           artificial_viscosity],
                   outputs=[particle_accel, viscous_sums, viscous_rate], device=self.surface.device)
+
+
+def total_energy(simulation) -> dict[str, float]:
+    """A neighbour-solver simulation's energies [mass x (simulation units/s)^2]: kinetic, gravity's
+    potential (the model unturned) and compression, at the densities of the last step's density
+    pass (the walls' share in them, which is all the walls store), and their sum, which a
+    frictionless run conserves up to the time step's error. The pressure pushes with
+    :math:`p / (\\kappa \\rho^2)` (:func:`flowtex.sph.pressure_term`), so the compression energy it
+    releases is :math:`\\sum_i m_i u(\\rho_i) / \\kappa_i`, each compressed particle's :math:`\\kappa_i` read
+    back from its pressure term."""
+    particles, state, solver = simulation.particles, simulation.state, simulation.solver
+    constants = particles.host_fluid
+    fluid = particles.particle_fluid.numpy()
+    mass = constants.mass[fluid].astype(np.float64)
+    v = state.particle_v.numpy().astype(np.float64)
+    x = state.particle_x.numpy().astype(np.float64)
+    rho = state.particle_rho.numpy().astype(np.float64)
+    rest, stiffness = constants.rest_density[fluid], constants.stiffness[fluid]
+    pressure = stiffness * np.maximum(rho - rest, 0.0)
+    compressed = pressure > 0.0
+    # the pressure terms sit in particle order with neighbour lists, in cell order when sorted
+    term = np.empty_like(rho)
+    order = np.arange(len(rho)) if solver.sorted_cells is None else solver.sorted_cells.arrays.sorted_particle.numpy()
+    term[order] = solver.particle_pressure_term.numpy()
+    kappa = np.ones_like(rho)
+    kappa[compressed] = pressure[compressed] / (term[compressed] * rho[compressed] ** 2)
+    energies = {"kinetic": 0.5 * float(mass @ np.sum(v * v, axis=1)),
+                "potential": -float(mass @ (x @ simulation.gravity_world)),
+                "compression": float(mass @ (elastic_energy_per_mass(rho, rest, stiffness) / kappa))}
+    energies["total"] = sum(energies.values())
+    return energies
