@@ -1,7 +1,7 @@
 """How much a bake looks like paint (issue 17): specks, lattice lanes and dotted trails, per frame.
 
     python benchmarks/paint_look.py [--frames 24] [--resolution 1024] [--meshes sphere,spot] [--adhesion A]
-                                    [--log FILE]
+                                    [--surface-tension S] [--log FILE]
 
 Bakes ``samples/two_paints.toml`` on the gallery's UV sphere (64 x 32) and on spot
 (``$FLOWTEX_TEST_MESHES/spot_triangulated.obj``, default /work/shared/meshes) on the CPU, frame by
@@ -178,12 +178,17 @@ def main() -> None:
     parser.add_argument("--meshes", default="sphere,spot")
     parser.add_argument("--adhesion", type=float, help="every fluid's adhesion [m/s^2] (default: the scene's); "
                         "20 keeps all the fluid on the surface (no drips)")
+    parser.add_argument("--surface-tension", type=float, help="every fluid's surface_tension [N] (default: the "
+                        "scene's)")
     parser.add_argument("--log", type=Path)
     args = parser.parse_args()
     scene = load_scene(REPO / "samples" / "two_paints.toml")
     scene = dataclasses.replace(scene, resolution=args.resolution, maps=("color", "stain", "wetness"))
     if args.adhesion is not None:
         scene = dataclasses.replace(scene, fluids=[dataclasses.replace(f, adhesion=args.adhesion) for f in scene.fluids])
+    if args.surface_tension is not None:
+        scene = dataclasses.replace(scene, fluids=[dataclasses.replace(f, surface_tension=args.surface_tension)
+                                                   for f in scene.fluids])
     meshes_dir = Path(os.environ.get("FLOWTEX_TEST_MESHES", "/work/shared/meshes"))
     print(f"{'mesh':6s} {'frame':>5s} {'speck':>7s} {'lane':>6s} {'lane_px':>7s} {'gap':>7s} {'bead':>7s} "
           f"{'s':>6s}")
@@ -200,6 +205,7 @@ def main() -> None:
         args.log.parent.mkdir(parents=True, exist_ok=True)
         args.log.write_text(json.dumps({"machine": platform.processor() or platform.machine(),
                                         "cpus": os.cpu_count(), "frames": args.frames, "adhesion": args.adhesion,
+                                        "surface_tension": args.surface_tension,
                                         "resolution": args.resolution, "rows": rows}, indent=1))
 
 

@@ -130,6 +130,11 @@ class Fluid:
             0 drips from every surface that faces down at all; 5 (about g / 2) holds a film on an
             overhang until its normal is within 59 degrees of straight down. None, the default,
             clings always: nothing drips and no drip pass runs.
+        surface_tension: The line tension sigma of the film's edge [N = J/m]: the work to lengthen
+            the fluid's edge by a metre; a round patch of radius R holds the pressure sigma / R
+            [N/m, the film's areal pressure]. It pulls the fluid together into beads and rivulets
+            (flowtex/tension.py). Its capillary length sqrt(sigma / (rest_density g)) is about
+            the size of a bead that gravity pulls no longer. 0, the default, builds no tension pass.
         share: Relative share of the particle count.
         film_thickness: Depth of the fluid's film at rest density [m]: each particle carries the
             volume m / rho0 x film_thickness (m / rho0 is the area it covers at rest), so the
@@ -144,6 +149,7 @@ class Fluid:
     rest_density: float = _declare(Real(0.0, 1.0e6, low_open=True), 1000.0)
     drag: float = _declare(Real(0.0, 1.0e6), 15.0)
     adhesion: float | None = _declare(Maybe(Real(0.0, 1.0e6)), None)
+    surface_tension: float = _declare(Real(0.0, 1.0e6), 0.0)
     share: float = _declare(Real(0.0, 1.0e6, low_open=True), 1.0)
     film_thickness: float = _declare(Real(0.0, 1.0, low_open=True), 1.0e-3)
     source: Source = _declare(Table(Source, "[fluids.source]"), factory=Source)

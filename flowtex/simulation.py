@@ -20,6 +20,7 @@ from flowtex.solvers.base import Solver, SurfaceForce
 from flowtex.solvers.neighbor import SolverNeighbor
 from flowtex.state import Control, State
 from flowtex.surface import Surface
+from flowtex.tension import SurfaceTension
 from flowtex.walls import Walls
 
 # Courant numbers of the explicit scheme: sound and particle speed, viscous diffusion, force.
@@ -200,6 +201,9 @@ class Simulation:
             limits["viscosity"] = CFL_VISCOUS_RATE / rate if rate > 0.0 else CFL_VISCOSITY * h * h / p.viscosity_max
         if accel_max > 0.0:
             limits["force"] = CFL_FORCE * math.sqrt(h / accel_max)
+        for force in self.solver.surface_forces:
+            # a force may bring limits of its own (the capillary waves of surface tension)
+            limits.update(getattr(force, "time_step_limits", dict)())
         name = min(limits, key=limits.get)
         return limits[name] * self.scene.time_step_factor, name, accel_max
 
@@ -305,7 +309,7 @@ class Simulation:
         s = self.stats
         s.steps += count
         s.dt_min, s.dt_max = min(s.dt_min, dt), max(s.dt_max, dt)
-        s.limited_by[limit] += count
+        s.limited_by[limit] = s.limited_by.get(limit, 0) + count
         speed, _ = self._peak_speed_accel()
         s.cfl_max = max(s.cfl_max, (self.particles.sound_speed_max + speed) * dt / self.particles.smoothing_length)
 
@@ -334,7 +338,8 @@ class Simulation:
 
 def _surface_forces(surface: Surface, particles: ParticleModel, scene: Scene) -> list[SurfaceForce]:
     """The forces beyond pressure and viscosity that the scene uses; each builds itself or is None."""
-    return []
+    forces = [SurfaceTension.build(surface, particles, scene)]
+    return [force for force in forces if force is not None]
 
 
 def _make_solver(surface: Surface, particles: ParticleModel, scene: Scene, obstacles: Obstacles | None) -> Solver:
@@ -354,5 +359,7 @@ def _too_many_substeps(frame: int, substeps: int, cap: int, limit: str) -> str:
                  "or use fewer particles",
         "viscosity": "a fluid's viscosity is too high for this particle spacing; lower viscosity or the particle count",
         "force": "forces are too strong (gravity or pressure); lower gravity or stiffness",
+        "tension": "a fluid's surface_tension is too strong for this particle spacing; lower surface_tension "
+                   "or the particle count",
     }[limit]
     return f"frame {frame} needs {substeps} substeps (max_substeps is {cap}): {cause}, or raise max_substeps"

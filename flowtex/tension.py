@@ -1,0 +1,215 @@
+"""Cohesion and surface tension: a pairwise force whose line tension follows from its integral.
+
+A fluid on a surface is a film: its density is areal [kg/m^2], its pressure a force per length of
+a line drawn in it [N/m], and its edge has a *line tension* :math:`\\sigma` [N = J/m], the work it
+takes to lengthen the edge by one metre. A round patch of radius R then holds the pressure
+:math:`\\Delta p = \\sigma / R` (Laplace's law in two dimensions), and a patch of any other shape
+pulls itself round. Each fluid's ``surface_tension`` in the scene is this :math:`\\sigma`.
+
+The force is pairwise-force SPH (Tartakovsky & Meakin 2005, "Modeling of surface tension and
+contact angles with smoothed particle hydrodynamics", Phys. Rev. E 72; Tartakovsky & Panchenko
+2016, J. Comput. Phys. 305), the cohesion half of Akinci, Akinci & Teschner 2013 ("Versatile
+surface tension and adhesion for SPH fluids"): particles i, j of areas :math:`V = m/\\rho_0` share
+the pair energy :math:`u_{ij} = V_i V_j\\, \\sigma_{ij}\\, \\epsilon(r_{ij})`, with the shape
+
+.. math:: \\epsilon(r) = \\frac{630}{h^3} (1 - q)^3 (\\tfrac13 - q), \\qquad q = r/h < 1,
+
+and the force on i is :math:`F_i = -\\partial u_{ij} / \\partial x_i`, i.e. the acceleration
+
+.. math:: a_i = \\sum_j \\sigma_{ij} \\frac{m_j}{\\rho_{0,i}\\rho_{0,j}} \\frac{1260}{h^4} (1 - q)^2 (1 - 2q)\\, \\hat x_{ij},
+
+repulsive closer than h/2 (one spacing at h = 2 spacings), attractive beyond, smooth where it
+ends. The pair terms are equal and opposite, so momentum is conserved to round-off.
+
+Where :math:`\\sigma` comes from (derived, not fitted). In a film of particle number density n
+with a straight edge, cutting it along a line and pulling the halves apart frees the pair
+energy across the cut and makes two edges: per unit length
+:math:`2\\sigma = -n^2 \\int_{y_1<0}\\int_{y_2>0} u` :math:`= -2 n^2 \\int_0^\\infty r^2 u(r)\\, dr` (the mean
+field, g(r) = 1), and :math:`nV = 1`, so :math:`\\sigma = -\\sigma_{ij} \\int_0^h r^2 \\epsilon(r) dr`. With
+:math:`\\int_0^1 q^2 (1-q)^3 (\\frac13 - q) dq = -1/630` the factor 630 makes that :math:`\\sigma_{ij}`.
+The shape's :math:`\\frac13` is chosen so the force adds no pressure inside the fluid: the film's
+virial pressure of a pair force is :math:`\\frac{n^2}{4}\\int r f(r)\\, d^2r = \\pi \\sigma \\int_0^h r\\,\\epsilon\\, dr`,
+and :math:`\\int_0^1 q (1-q)^3 (\\frac13 - q) dq = 0`. A purely attractive shape would add a pressure of
+about :math:`-11\\sigma/h` in the bulk, which the equation of state must take up (the film compressed),
+some ten times the Laplace pressure of a drop ten smoothing lengths across.
+
+Two fluids meet with :math:`\\sigma_{ij} = (\\sigma_i + \\sigma_j)/2`, so no tension acts between them
+(their interfacial tension :math:`\\sigma_i + \\sigma_j - 2\\sigma_{ij}` is zero): paints run side by
+side and mix where they meet as before; a fluid without tension is held by one with half.
+
+The time step: capillary waves of wavenumber k on the edge of a film of areal density
+:math:`\\rho` run at :math:`\\omega^2 = \\sigma k^3 / \\rho` (the 2D form of the deep-water dispersion); an
+explicit step resolves the shortest, :math:`k = \\pi/\\Delta x` with :math:`\\Delta x` the spacing, when
+:math:`\\Delta t < \\sqrt{\\rho\\, \\Delta x^3 / (2 \\pi \\sigma)}` (Brackbill, Kothe & Zemach 1992, eq. 61, the
+areal density and line tension in place of the volume density and surface tension).
+
+Where the sums run. The neighbour solver's own neighbours: its lists on the CPU, its sorted cells
+on a GPU (launches only). The field solver has no neighbours: this force sorts the particles
+into cells of its own each step (:class:`~flowtex.solvers.cells.SortedCells`, launches only) and
+sums over them, the one pairwise pass of that solver (docs/PERFORMANCE.md has its cost).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+from flowtex.particles import ParticleModel
+from flowtex.solvers.cells import SortedCells, SortedCellsArrays, cell_of_point, row_span
+from flowtex.sph import counts_as_neighbor, in_plane
+from flowtex.state import Control, State
+from flowtex.surface import Surface
+
+# The pair shape's constants: epsilon(r) = SHAPE / h^3 (1 - q)^3 (ZERO_PRESSURE_Q - q), so that
+# sigma = -sigma_ij int_0^h r^2 epsilon dr (the module's docstring); its force is 2 SHAPE / h^4.
+SHAPE = 630.0
+ZERO_PRESSURE_Q = 1.0 / 3.0
+
+
+def capillary_time_step(spacing: float, tension_per_density: float) -> float:
+    """:math:`\\sqrt{\\Delta x^3 / (2\\pi\\, \\sigma/\\rho)}`, the capillary wave limit (Brackbill et al. 1992)."""
+    return math.sqrt(spacing**3 / (2.0 * math.pi * tension_per_density))
+
+
+def cohesion_constant(h: float) -> float:
+    """:math:`2 \\cdot 630 / h^4`, the force of the pair shape :math:`-\\epsilon'(r) = 1260/h^4 (1-q)^2 (1-2q)`."""
+    return 2.0 * SHAPE / h**4
+
+
+@wp.func
+def cohesion_pair_accel(x_ij: wp.vec3, tension_ij: float, m_j: float, rest_i: float, rest_j: float, h: float,
+                        cohesion: float):
+    """One neighbour's acceleration on i, :math:`\\sigma_{ij} \\frac{m_j}{\\rho_{0,i}\\rho_{0,j}} \\frac{1260}{h^4} (1-q)^2 (1-2q)\\, \\hat x_{ij}`
+    (``cohesion`` is :func:`cohesion_constant`); times :math:`m_i` it is antisymmetric in i, j."""
+    r = wp.length(x_ij)
+    if r >= h or r <= 1.0e-12 * h:
+        return wp.vec3(0.0)
+    q = r / h
+    s = 1.0 - q
+    return (tension_ij * m_j / (rest_i * rest_j) * cohesion * s * s * (1.0 - 2.0 * q) / r) * x_ij
+
+
+@wp.kernel
+def add_cohesion_lists(
+    particle_x: wp.array(dtype=wp.vec3),
+    particle_face: wp.array(dtype=wp.int32),
+    particle_fluid: wp.array(dtype=wp.int32),
+    neighbor_count: wp.array(dtype=wp.int32),
+    neighbor_index: wp.array2d(dtype=wp.int32),
+    face_normal: wp.array(dtype=wp.vec3),
+    fluid_mass: wp.array(dtype=float),
+    fluid_rest_density: wp.array(dtype=float),
+    fluid_tension: wp.array(dtype=float),
+    h: float,
+    cohesion: float,
+    particle_accel: wp.array(dtype=wp.vec3),
+):
+    """Adds each particle's cohesion (:func:`cohesion_pair_accel`) over the neighbour solver's
+    lists, in its tangent plane; two fluids pair with the mean of their tensions."""
+    i = wp.tid()
+    x = particle_x[i]
+    fluid = particle_fluid[i]
+    rest = fluid_rest_density[fluid]
+    tension = fluid_tension[fluid]
+    accel = wp.vec3(0.0)
+    for k in range(neighbor_count[i]):
+        j = neighbor_index[i, k]
+        fluid_j = particle_fluid[j]
+        accel += cohesion_pair_accel(x - particle_x[j], 0.5 * (tension + fluid_tension[fluid_j]), fluid_mass[fluid_j],
+                                     rest, fluid_rest_density[fluid_j], h, cohesion)
+    particle_accel[i] = particle_accel[i] + in_plane(accel, face_normal[particle_face[i]])
+
+
+@wp.kernel
+def add_cohesion_sorted(
+    cells: SortedCellsArrays,
+    fluid_mass: wp.array(dtype=float),
+    fluid_rest_density: wp.array(dtype=float),
+    fluid_tension: wp.array(dtype=float),
+    h: float,
+    cohesion: float,
+    particle_accel: wp.array(dtype=wp.vec3),
+):
+    """:func:`add_cohesion_lists` over particles sorted by cell (cells h wide), nine rows of three
+    cells around each, as the neighbour solver's sorted passes read them; each particle's result
+    is added in its own place."""
+    k = wp.tid()
+    x = cells.x[k]
+    n = cells.normal[k]
+    fluid = cells.fluid[k]
+    rest = fluid_rest_density[fluid]
+    tension = fluid_tension[fluid]
+    accel = wp.vec3(0.0)
+    cell = cell_of_point(x, cells.lower, cells.inv_cell, cells.dims)
+    for row in range(9):
+        span = row_span(cells, cell, row)
+        for j in range(span[0], span[1]):
+            x_ij = x - cells.x[j]
+            if wp.dot(x_ij, x_ij) >= h * h or j == k:
+                continue
+            if not counts_as_neighbor(n, cells.normal[j]):
+                continue
+            fluid_j = cells.fluid[j]
+            accel += cohesion_pair_accel(x_ij, 0.5 * (tension + fluid_tension[fluid_j]), fluid_mass[fluid_j], rest,
+                                         fluid_rest_density[fluid_j], h, cohesion)
+    i = cells.sorted_particle[k]
+    particle_accel[i] = particle_accel[i] + in_plane(accel, n)
+
+
+class SurfaceTension:
+    """The cohesion pass (a :class:`~flowtex.solvers.base.SurfaceForce`), built only when some
+    fluid has a surface tension: one launch over the pairs (and, in the field solver, the sort
+    into cells before it).
+
+    Args:
+        surface: The static surface.
+        particles: The particles' constants.
+        line_tension: Each fluid's line tension :math:`\\sigma` [N], shape (F,).
+        own_cells: Sort the particles into cells of this pass's own (a solver without
+            neighbours: the field solver) instead of reading the solver's.
+    """
+
+    name = "tension"
+
+    def __init__(self, surface: Surface, particles: ParticleModel, line_tension, *, own_cells: bool):
+        self.particles = particles
+        self.device = surface.device
+        mpu = particles.meters_per_simulation_unit
+        sigma = np.asarray(line_tension, dtype=np.float64)
+        # sigma / rho0 is m^3/s^2; the model's rest density is the scene's number, so sigma in
+        # the model's units is sigma / mpu^3
+        self.fluid_tension = wp.array(sigma / mpu**3, dtype=float, device=self.device)
+        self.tension_per_density_max = float(np.max(sigma / particles.host_fluid.rest_density)) / mpu**3
+        self.cohesion = cohesion_constant(particles.smoothing_length)
+        self.cells = SortedCells(surface, particles.particle_count, particles.smoothing_length) if own_cells else None
+        self.face_normal = surface.face_normal
+
+    @staticmethod
+    def build(surface: Surface, particles: ParticleModel, scene) -> SurfaceTension | None:
+        """The pass for ``scene``, or None when no fluid has a surface tension."""
+        sigma = [fluid.surface_tension for fluid in scene.fluids]
+        if max(sigma) <= 0.0:
+            return None
+        return SurfaceTension(surface, particles, sigma, own_cells=scene.solver == "field")
+
+    def time_step_limits(self) -> dict[str, float]:
+        """The capillary wave limit [s] (:func:`capillary_time_step`), for the step planner."""
+        return {"tension": capillary_time_step(self.particles.spacing, self.tension_per_density_max)}
+
+    def add(self, solver, state: State, particle_accel: wp.array, control: Control) -> None:
+        """Adds the cohesion of every particle of ``state`` to ``particle_accel``."""
+        p = self.particles
+        constants = [p.fluid_mass, p.fluid_rest_density, self.fluid_tension, p.smoothing_length, self.cohesion]
+        cells = self.cells if self.cells is not None else solver.sorted_cells
+        if cells is None:
+            wp.launch(add_cohesion_lists, dim=p.particle_count,
+                      inputs=[state.particle_x, state.particle_face, p.particle_fluid, solver.neighbor_count,
+                              solver.neighbor_index, self.face_normal, *constants],
+                      outputs=[particle_accel], device=self.device)
+            return
+        if self.cells is not None:
+            self.cells.build(state, p.particle_fluid, self.face_normal)
+        wp.launch(add_cohesion_sorted, dim=p.particle_count, inputs=[cells.arrays, *constants],
+                  outputs=[particle_accel], device=self.device)
