@@ -12,34 +12,37 @@ contact angles with smoothed particle hydrodynamics", Phys. Rev. E 72; Tartakovs
 surface tension and adhesion for SPH fluids"): particles i, j of areas :math:`V = m/\\rho_0` share
 the pair energy :math:`u_{ij} = V_i V_j\\, \\sigma_{ij}\\, \\epsilon(r_{ij})`, with the shape
 
-.. math:: \\epsilon(r) = \\frac{1}{Z h^3} (1 - q)^3 (s - q), \\qquad q = r/h < 1,
+.. math:: \\epsilon(r) = \\frac{630}{h^3} (1 - q)^3 (\\tfrac13 - q), \\qquad q = r/h < 1,
 
 and the force on i is :math:`F_i = -\\partial u_{ij} / \\partial x_i`, i.e. the acceleration
 
-.. math:: a_i = \\sum_j \\sigma_{ij} \\frac{m_j}{\\rho_{0,i}\\rho_{0,j}} \\frac{1}{Z h^4} (1 - q)^2 (3s + 1 - 4q)\\, \\hat x_{ij},
+.. math:: a_i = \\sum_j \\sigma_{ij} \\frac{m_j}{\\rho_{0,i}\\rho_{0,j}} \\frac{1260}{h^4} (1 - q)^2 (1 - 2q)\\, \\hat x_{ij},
 
-repulsive closer than :math:`q = (3s+1)/4`, attractive beyond, smooth where it ends. The pair
-terms are equal and opposite, so momentum is conserved to round-off. The two constants s and Z
-follow from two conditions (derived, not fitted; :func:`hexagonal_pair_shape`):
+repulsive closer than h/2 (one spacing at h = 2 spacings), attractive beyond, smooth where it
+ends. The pair terms are equal and opposite, so momentum is conserved to round-off.
 
-- *No pressure in the bulk.* A pair force adds the virial pressure
-  :math:`\\frac{n}{4} \\sum_j r_j f(r_j)` (n the number density, the sum over one particle's neighbours)
-  inside the fluid, which the equation of state would have to take up by compressing the film.
-  s makes that sum zero.
-- *The edge's tension is* :math:`\\sigma`. Cutting the film along a line and pulling the halves apart
-  frees the pair energy across the cut and makes two edges: a pair of separation :math:`d_j` crosses a
-  unit length of a cut with normal e in :math:`n |d_j \\cdot e|` places, whose mean over the cut's
-  directions is :math:`2 n r_j / \\pi`, so :math:`2\\sigma = -\\frac{n}{\\pi} \\sum_j r_j u_j` and
-  :math:`\\sigma = -\\sigma_{ij}\\, \\frac{n V^2}{2\\pi} \\sum_j r_j \\epsilon(r_j)`. Z makes that :math:`\\sigma_{ij}`.
+Where :math:`\\sigma` comes from (derived, not fitted). In a film of particle number density n
+with a straight edge, cutting it along a line and pulling the halves apart frees the pair
+energy across the cut and makes two edges: per unit length
+:math:`2\\sigma = -n^2 \\int_{y_1<0}\\int_{y_2>0} u` :math:`= -2 n^2 \\int_0^\\infty r^2 u(r)\\, dr` (the mean
+field, g(r) = 1), and :math:`nV = 1`, so :math:`\\sigma = -\\sigma_{ij} \\int_0^h r^2 \\epsilon(r) dr`. With
+:math:`\\int_0^1 q^2 (1-q)^3 (\\frac13 - q) dq = -1/630` the factor 630 makes that :math:`\\sigma_{ij}`.
+The shape's :math:`\\frac13` is chosen so the force adds no pressure inside the fluid: the film's
+virial pressure of a pair force is :math:`\\frac{n^2}{4}\\int r f(r)\\, d^2r = \\pi \\sigma \\int_0^h r\\,\\epsilon\\, dr`,
+and :math:`\\int_0^1 q (1-q)^3 (\\frac13 - q) dq = 0`. A purely attractive shape would add a pressure of
+about :math:`-11\\sigma/h` in the bulk, which the equation of state must take up (the film compressed),
+some ten times the Laplace pressure of a drop ten smoothing lengths across.
 
-Both sums run over the particles' real neighbours, not a mean field. Particles at rest in the
-film lie in a hexagonal packing (the measured pair distribution of a resting drop peaks at 1.07
-and 1.86 spacings: docs/ACCURACY.md, "Surface tension"), so the sums are the hexagonal lattice's
-at the film's h = 2 spacings: six neighbours at q = 0.537, six at q = 0.931, which give s = 0.403
-and Z = 1.714e-3. The mean field (pair distribution 1 everywhere: sums become integrals) gives
-s = 1/3, Z = 1/630 instead, and was measured first: on the packing its shape's virial is not
-zero but about :math:`-6\\sigma/h`, which compressed a resting drop by 12% and put 25 to 69 times the
-Laplace pressure in it.
+What was measured (docs/ACCURACY.md, "Surface tension"). The particles are not the mean field:
+none lie closer than about 0.8 spacings, and at rest they pack hexagonally, so the shape's bulk
+virial is not zero but about :math:`-6.8\\sigma/h`. The equation of state takes it up (at
+:math:`\\sigma/(h k \\rho_0)` = 2% the film is compressed 14%), as the repulsion of a van der Waals
+liquid takes up its attraction, and Laplace's law holds for the sum of the two pressures only to
+within a factor of about 2.4 (the issue asks for 5%). Sums over the hexagonal packing in place of
+the integrals (s = 0.403 in place of 1/3 where the force turns, and the cut's tension summed)
+zero that pressure, but bond the particles into a crystal at their packing's spacing: a square
+patch then stopped rounding half way (its four-fold moment 0.30 of a square's 0.42, against
+0.04 with this shape), so the mean field's shape stays.
 
 Two fluids meet with :math:`\\sigma_{ij} = (\\sigma_i + \\sigma_j)/2`, so no tension acts between them
 (their interfacial tension :math:`\\sigma_i + \\sigma_j - 2\\sigma_{ij}` is zero): paints run side by
@@ -66,27 +69,14 @@ import warp as wp
 
 from flowtex.particles import ParticleModel
 from flowtex.solvers.cells import SortedCells, SortedCellsArrays, cell_of_point, row_span
-from flowtex.sph import counts_as_neighbor, in_plane, poly6_constant
+from flowtex.sph import counts_as_neighbor, in_plane
 from flowtex.state import Control, State
 from flowtex.surface import Surface
 
-def hexagonal_pair_shape(smoothing_per_spacing: float) -> tuple[float, float]:
-    """The pair shape's s and Z (the module's docstring) for particles in a hexagonal packing of
-    one unit of area each, h = ``smoothing_per_spacing``: s zeroes the bulk virial
-    :math:`\\sum_j q_j (1-q_j)^2 (3s + 1 - 4q_j)`, Z makes the cut's tension
-    :math:`-\\frac{n V^2}{2\\pi h^2 Z} \\sum_j q_j (1-q_j)^3 (s - q_j)` one, with n = 1 and V the area
-    :math:`1/\\sum_j W_{poly6}` that the particles' mass gives each at rest density (flowtex.particles)."""
-    h = smoothing_per_spacing
-    pitch = math.sqrt(2.0 / math.sqrt(3.0))  # nearest neighbours' distance at unit area per particle
-    reach = int(h / pitch) + 2
-    row, column = np.meshgrid(np.arange(-reach, reach + 1), np.arange(-reach, reach + 1), indexing="ij")
-    points = np.stack([(column + 0.5 * (row % 2)) * pitch, row * math.sqrt(3.0) / 2.0 * pitch], axis=-1)
-    r = np.linalg.norm(points.reshape(-1, 2), axis=1)
-    area = 1.0 / np.sum(poly6_constant(h) * np.clip(h * h - r * r, 0.0, None) ** 3)
-    q = r[(r > 0.0) & (r < h)] / h
-    shape = -np.sum(q * (1 - q) ** 2 * (1 - 4 * q)) / (3.0 * np.sum(q * (1 - q) ** 2))
-    norm = -area**2 / (2.0 * math.pi * h * h) * np.sum(q * (1 - q) ** 3 * (shape - q))
-    return float(shape), float(norm)
+# The pair shape's constants: epsilon(r) = SHAPE / h^3 (1 - q)^3 (ZERO_PRESSURE_Q - q), so that
+# sigma = -sigma_ij int_0^h r^2 epsilon dr (the module's docstring); its force is 2 SHAPE / h^4.
+SHAPE = 630.0
+ZERO_PRESSURE_Q = 1.0 / 3.0
 
 
 def capillary_time_step(spacing: float, tension_per_density: float) -> float:
@@ -94,22 +84,22 @@ def capillary_time_step(spacing: float, tension_per_density: float) -> float:
     return math.sqrt(spacing**3 / (2.0 * math.pi * tension_per_density))
 
 
-def cohesion_constant(h: float, norm: float) -> float:
-    """:math:`1 / (Z h^4)`, the force of the pair shape :math:`-\\epsilon'(r) = (1-q)^2 (3s + 1 - 4q) / (Z h^4)`."""
-    return 1.0 / (norm * h**4)
+def cohesion_constant(h: float) -> float:
+    """:math:`2 \\cdot 630 / h^4`, the force of the pair shape :math:`-\\epsilon'(r) = 1260/h^4 (1-q)^2 (1-2q)`."""
+    return 2.0 * SHAPE / h**4
 
 
 @wp.func
 def cohesion_pair_accel(x_ij: wp.vec3, tension_ij: float, m_j: float, rest_i: float, rest_j: float, h: float,
-                        cohesion: float, shape: float):
-    """One neighbour's acceleration on i, :math:`\\sigma_{ij} \\frac{m_j}{\\rho_{0,i}\\rho_{0,j}} \\frac{1}{Z h^4} (1-q)^2 (3s+1-4q)\\, \\hat x_{ij}`
-    (``cohesion`` is :func:`cohesion_constant`, ``shape`` is s); times :math:`m_i` it is antisymmetric in i, j."""
+                        cohesion: float):
+    """One neighbour's acceleration on i, :math:`\\sigma_{ij} \\frac{m_j}{\\rho_{0,i}\\rho_{0,j}} \\frac{1260}{h^4} (1-q)^2 (1-2q)\\, \\hat x_{ij}`
+    (``cohesion`` is :func:`cohesion_constant`); times :math:`m_i` it is antisymmetric in i, j."""
     r = wp.length(x_ij)
     if r >= h or r <= 1.0e-12 * h:
         return wp.vec3(0.0)
     q = r / h
     s = 1.0 - q
-    return (tension_ij * m_j / (rest_i * rest_j) * cohesion * s * s * (3.0 * shape + 1.0 - 4.0 * q) / r) * x_ij
+    return (tension_ij * m_j / (rest_i * rest_j) * cohesion * s * s * (1.0 - 2.0 * q) / r) * x_ij
 
 
 @wp.kernel
@@ -125,7 +115,6 @@ def add_cohesion_lists(
     fluid_tension: wp.array(dtype=float),
     h: float,
     cohesion: float,
-    shape: float,
     particle_accel: wp.array(dtype=wp.vec3),
 ):
     """Adds each particle's cohesion (:func:`cohesion_pair_accel`) over the neighbour solver's
@@ -140,7 +129,7 @@ def add_cohesion_lists(
         j = neighbor_index[i, k]
         fluid_j = particle_fluid[j]
         accel += cohesion_pair_accel(x - particle_x[j], 0.5 * (tension + fluid_tension[fluid_j]), fluid_mass[fluid_j],
-                                     rest, fluid_rest_density[fluid_j], h, cohesion, shape)
+                                     rest, fluid_rest_density[fluid_j], h, cohesion)
     particle_accel[i] = particle_accel[i] + in_plane(accel, face_normal[particle_face[i]])
 
 
@@ -152,7 +141,6 @@ def add_cohesion_sorted(
     fluid_tension: wp.array(dtype=float),
     h: float,
     cohesion: float,
-    shape: float,
     particle_accel: wp.array(dtype=wp.vec3),
 ):
     """:func:`add_cohesion_lists` over particles sorted by cell (cells h wide), nine rows of three
@@ -176,7 +164,7 @@ def add_cohesion_sorted(
                 continue
             fluid_j = cells.fluid[j]
             accel += cohesion_pair_accel(x_ij, 0.5 * (tension + fluid_tension[fluid_j]), fluid_mass[fluid_j], rest,
-                                         fluid_rest_density[fluid_j], h, cohesion, shape)
+                                         fluid_rest_density[fluid_j], h, cohesion)
     i = cells.sorted_particle[k]
     particle_accel[i] = particle_accel[i] + in_plane(accel, n)
 
@@ -205,8 +193,7 @@ class SurfaceTension:
         # the model's units is sigma / mpu^3
         self.fluid_tension = wp.array(sigma / mpu**3, dtype=float, device=self.device)
         self.tension_per_density_max = float(np.max(sigma / particles.host_fluid.rest_density)) / mpu**3
-        self.shape, norm = hexagonal_pair_shape(particles.smoothing_length / particles.spacing)
-        self.cohesion = cohesion_constant(particles.smoothing_length, norm)
+        self.cohesion = cohesion_constant(particles.smoothing_length)
         self.cells = SortedCells(surface, particles.particle_count, particles.smoothing_length) if own_cells else None
         self.face_normal = surface.face_normal
 
@@ -225,7 +212,7 @@ class SurfaceTension:
     def add(self, solver, state: State, particle_accel: wp.array, control: Control) -> None:
         """Adds the cohesion of every particle of ``state`` to ``particle_accel``."""
         p = self.particles
-        constants = [p.fluid_mass, p.fluid_rest_density, self.fluid_tension, p.smoothing_length, self.cohesion, self.shape]
+        constants = [p.fluid_mass, p.fluid_rest_density, self.fluid_tension, p.smoothing_length, self.cohesion]
         cells = self.cells if self.cells is not None else solver.sorted_cells
         if cells is None:
             wp.launch(add_cohesion_lists, dim=p.particle_count,

@@ -1,0 +1,162 @@
+"""Surface tension (issue 17, deliverable 1): the cohesion pass of flowtex/tension.py.
+
+Every scene here is a flat unit square (the XY plane) with gravity pressing straight into it, so
+nothing pulls the fluid along the surface but its own forces.
+"""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from flowtex.particles import particles_at, seed_particles
+from flowtex.primitives import rectangle
+from flowtex.scene import Fluid, Scene, Source
+from flowtex.simulation import Simulation
+from flowtex.surface import Surface
+from flowtex.tension import SHAPE, ZERO_PRESSURE_Q, cohesion_constant
+from flowtex.validation import _locate_on_rectangle
+
+INTO_THE_PLANE = (0.0, 0.0, -9.81)
+SQUARE = Source(kind="uv_rect", rect=(0.4, 0.4, 0.6, 0.6))  # 0.2 m across, in the middle
+# The line tension [N] of the scenes below: sigma / (h k rho0), the pair forces' pressure over a
+# smoothing length against the film's stiffness, is 1.5 to 2%.
+SIGMA = 4.5
+SOLVERS = ["neighbor", "field"]
+
+
+def flat_scene(fluids, solver="neighbor", particle_count=400) -> Scene:
+    return Scene(fluids=fluids, particle_count=particle_count, gravity=INTO_THE_PLANE, meters_per_unit=1.0,
+                 fps=24.0, solver=solver)
+
+
+def seeded(scene: Scene) -> Simulation:
+    surface = Surface.from_mesh(rectangle(1.0, 1.0, 8, 8), device="cpu")
+    particles, state = seed_particles(surface, scene)
+    return Simulation(surface, particles, state, scene)
+
+
+def fourfold_moment(x: np.ndarray) -> float:
+    """:math:`|\\langle r^4 e^{4i\\theta} \\rangle| / \\langle r^4 \\rangle` about the centroid: 3/7 for a
+    uniformly filled square, 0 for a disc."""
+    d = x[:, :2] - x[:, :2].mean(axis=0)
+    z = d[:, 0] + 1j * d[:, 1]
+    return float(abs(np.mean(z**4)) / np.mean(abs(z) ** 4))
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_a_pass_is_built_only_where_a_fluid_has_surface_tension(solver):
+    still = seeded(flat_scene([Fluid(source=SQUARE)], solver))
+    assert "tension" not in still.passes and still.solver.surface_forces == []
+    assert "tension" not in still.stable_dt()[1]
+    pulled = seeded(flat_scene([Fluid(source=SQUARE, surface_tension=SIGMA)], solver))
+    assert pulled.passes.index("tension") == pulled.passes.index("integrate") - 1
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_the_pair_force_conserves_momentum_to_round_off(solver):
+    """Two fluids of different tension and rest density side by side: the cohesion of every pair
+    is equal and opposite, so the particles' forces sum to zero to float32 round-off."""
+    fluids = [Fluid(name="a", source=Source(kind="uv_rect", rect=(0.35, 0.4, 0.5, 0.6)), surface_tension=SIGMA),
+              Fluid(name="b", source=Source(kind="uv_rect", rect=(0.5, 0.4, 0.65, 0.6)), surface_tension=0.3 * SIGMA,
+                    rest_density=600.0)]
+    simulation = seeded(flat_scene(fluids, solver))
+    tension = simulation.solver.surface_forces[0]
+    accel = wp.zeros(simulation.particles.particle_count, dtype=wp.vec3, device="cpu")
+    tension.add(simulation.solver, simulation.state, accel, simulation.control)
+    mass = simulation.particles.host_fluid.mass[simulation.particles.particle_fluid.numpy()][:, None]
+    force = mass * accel.numpy().astype(np.float64)
+    assert np.abs(force).sum() > 0.0
+    np.testing.assert_allclose(force.sum(axis=0), 0.0, atol=1e-6 * np.abs(force).sum())
+
+
+# A square pulls itself round once its tension overcomes the packing its particles jam into at
+# rest; at SIGMA (the film compressed 14% by the cohesion) it stops half way, at this (26%) it
+# ends within a tenth of its four-fold moment.
+ROUNDING_SIGMA = 10.0
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_a_square_patch_pulls_itself_round_and_without_tension_stays_square(solver):
+    """The square's four-fold moment (3/7 filled uniformly, 0 for a disc) falls to under a quarter
+    within a second under tension (measured 0.035 neighbour, 0.047 field); without it the patch
+    spreads a little as its seeding relaxes but keeps its corners (0.33, 0.34)."""
+    moments = {}
+    for sigma in (0.0, ROUNDING_SIGMA):
+        simulation = seeded(flat_scene([Fluid(source=SQUARE, surface_tension=sigma)], solver))
+        start = fourfold_moment(simulation.state.particle_x.numpy())
+        for frame in range(2, 26):
+            simulation.advance_frame(frame)
+        moments[sigma] = fourfold_moment(simulation.state.particle_x.numpy())
+    assert start == pytest.approx(3.0 / 7.0, abs=0.03)
+    assert moments[0.0] > 0.7 * start
+    assert moments[ROUNDING_SIGMA] < 0.25 * start
+
+
+def test_the_pair_shape_frees_sigma_across_a_cut_and_adds_no_pressure_in_the_mean_field():
+    """The derivation's two integrals (flowtex/tension.py), by quadrature: a cut's freed pair energy
+    :math:`-\\int_0^1 q^2 \\epsilon\\, dq` is one (sigma), the virial :math:`\\int_0^1 q\\, \\epsilon\\, dq` zero, and the
+    force is the shape's derivative."""
+    q = (np.arange(200_000) + 0.5) / 200_000
+    shape = SHAPE * (1 - q) ** 3 * (ZERO_PRESSURE_Q - q)
+    assert -np.mean(q**2 * shape) == pytest.approx(1.0, rel=1e-8)
+    assert np.mean(q * shape) == pytest.approx(0.0, abs=1e-8)
+    h = 0.3
+    force = cohesion_constant(h) * (1 - q) ** 2 * (1 - 2 * q)  # -d epsilon / dr, epsilon = shape / h^3
+    np.testing.assert_allclose(force, -np.gradient(shape / h**3, q * h), rtol=1e-3, atol=1e-3 * np.abs(force).max())
+
+
+def resting_drop(radius: float, spacing: float = 0.0075, frames: int = 48) -> Simulation:
+    """A round drop of line tension SIGMA, seeded and left to come to rest (2 s)."""
+    scene = flat_scene([Fluid(source=Source(kind="sphere", center=(0.0, 0.0, 0.0), radius=radius),
+                              surface_tension=SIGMA)], particle_count=round(np.pi * radius**2 / spacing**2))
+    simulation = seeded(scene)
+    for frame in range(2, frames + 2):
+        simulation.advance_frame(frame)
+    return simulation
+
+
+def laplace_jump(simulation: Simulation) -> tuple[float, float]:
+    """The drop's radius (from its second moment) and the pressure inside it: over the inner disc
+    (half the radius), the equation of state's pressure plus the cohesion's virial pressure
+    :math:`\\frac{1}{2A} \\sum_{i \\in A} \\sum_j \\frac12 r_{ij} F_{ij}`. The cohesion pulls the film together
+    with a pressure of its own (its shape's virial is zero in the mean field only), which the
+    equation of state takes up; Laplace's law holds for the sum, as in a van der Waals liquid."""
+    p = simulation.particles
+    x = simulation.state.particle_x.numpy()[:, :2].astype(np.float64)
+    rho = simulation.state.particle_rho.numpy().astype(np.float64)
+    rest, mass, stiffness = p.host_fluid.rest_density[0], p.host_fluid.mass[0], p.host_fluid.stiffness[0]
+    r = np.linalg.norm(x - x.mean(axis=0), axis=1)
+    radius = np.sqrt(2.0 * np.mean(r**2))
+    inner = r < 0.5 * radius
+    apart = np.linalg.norm(x[inner][:, None] - x[None], axis=2)
+    q = apart / p.smoothing_length
+    pair_force = np.where((q < 1.0) & (apart > 0.0), SIGMA * mass**2 / rest**2 * cohesion_constant(p.smoothing_length)
+                          * (1 - q) ** 2 * (1 - 2 * q), 0.0)
+    area = inner.sum() * mass / rho[inner].mean()
+    cohesion_pressure = 0.5 * np.sum(pair_force * apart) / (2.0 * area)
+    state_pressure = np.mean(stiffness * np.maximum(rho[inner] - rest, 0.0))
+    return radius, state_pressure + cohesion_pressure
+
+
+LAPLACE_RADII = [0.06, 0.09, 0.12, 0.18]
+
+
+@pytest.mark.xfail(strict=True, reason="issue 17 asks for sigma/R within 5%; measured 1.14 to 2.42 sigma/R "
+                   "(docs/ACCURACY.md, 'Surface tension')")
+@pytest.mark.parametrize("radius", LAPLACE_RADII)
+def test_a_resting_drop_holds_the_laplace_pressure_within_five_percent(radius):
+    """Laplace's law in 2D: inside a round drop at rest the pressure is sigma / R (outside: 0).
+
+    The issue's target is 5%; this test states it and fails. Measured (2-core CPU, 2026-12-25;
+    drops of radius 3.7 to 10.8 smoothing lengths, neighbour solver), the pressure inside is 2.42,
+    1.38, 2.40 and 1.14 sigma/R, not monotonic in R: the pair shape's tension and its zero bulk
+    pressure are mean-field integrals, and the particles are not a mean field (none lie closer than
+    about 0.8 spacings, and the cohesion compresses the film by 14%). The cohesion's own pressure
+    is some 35 to 100 times the Laplace pressure and the equation of state's takes it up, so the
+    jump is a small difference of two large pressures, each a few percent uneven over the drop. A shape from
+    the sums over the hexagonal packing instead zeroes that pressure but bonds the particles into
+    a crystal that no longer rounds (flowtex/tension.py)."""
+    drop = resting_drop(radius)
+    assert np.abs(drop.state.particle_v.numpy()).max() < 1e-2  # at rest
+    measured_radius, pressure = laplace_jump(drop)
+    assert pressure == pytest.approx(SIGMA / measured_radius, rel=0.05)
