@@ -132,7 +132,7 @@ class Fluid:
             clings always: nothing drips and no drip pass runs.
         surface_tension: The line tension sigma of the film's edge [N = J/m]: the work to lengthen
             the fluid's edge by a metre; a round patch of radius R holds the pressure sigma / R
-            [N/m, the film's areal pressure]. It pulls the fluid together into beads and rivulets
+            [N/m, the film's areal pressure] (measured 1.1 to 2.4 sigma / R: docs/ACCURACY.md). It pulls the fluid together into beads and rivulets
             (flowtex/tension.py). Its capillary length sqrt(sigma / (rest_density g)) is about
             the size of a bead that gravity pulls no longer. 0, the default, builds no tension pass.
         share: Relative share of the particle count.
