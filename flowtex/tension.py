@@ -39,10 +39,11 @@ virial is not zero but about :math:`-6.8\\sigma/h`. The equation of state takes 
 :math:`\\sigma/(h k \\rho_0)` = 2% the film is compressed 14%), as the repulsion of a van der Waals
 liquid takes up its attraction, and Laplace's law holds for the sum of the two pressures only to
 within a factor of about 2.4 (the issue asks for 5%). Sums over the hexagonal packing in place of
-the integrals (s = 0.403 in place of 1/3 where the force turns, and the cut's tension summed)
-zero that pressure, but bond the particles into a crystal at their packing's spacing: a square
-patch then stopped rounding half way (its four-fold moment 0.30 of a square's 0.42, against
-0.04 with this shape), so the mean field's shape stays.
+the integrals (the shape's 1/3 becoming 0.403, so the force turns at q = 0.552 instead of 0.5,
+and the cut's tension summed over the twelve neighbours) zero that pressure, but bond the
+particles into a crystal at their packing's spacing: a square patch then stopped rounding half
+way (its four-fold moment 0.30 of a square's 0.42, against 0.04 with this shape), so the mean
+field's shape stays.
 
 Two fluids meet with :math:`\\sigma_{ij} = (\\sigma_i + \\sigma_j)/2`, so no tension acts between them
 (their interfacial tension :math:`\\sigma_i + \\sigma_j - 2\\sigma_{ij}` is zero): paints run side by
