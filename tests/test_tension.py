@@ -47,9 +47,12 @@ def fourfold_moment(x: np.ndarray) -> float:
 def test_a_pass_is_built_only_where_a_fluid_has_surface_tension(solver):
     still = seeded(flat_scene([Fluid(source=SQUARE)], solver))
     assert "tension" not in still.passes and still.solver.surface_forces == []
-    assert "tension" not in still.stable_dt()[1]
     pulled = seeded(flat_scene([Fluid(source=SQUARE, surface_tension=SIGMA)], solver))
     assert pulled.passes.index("tension") == pulled.passes.index("integrate") - 1
+    # the capillary waves' step (Brackbill et al. 1992), sqrt(rho0 dx^3 / (2 pi sigma)), in metres here
+    spacing = pulled.particles.spacing
+    capillary = np.sqrt(1000.0 * spacing**3 / (2.0 * np.pi * SIGMA))
+    assert pulled.solver.surface_forces[0].time_step_limits() == {"tension": pytest.approx(capillary, rel=1e-9)}
 
 
 @pytest.mark.parametrize("solver", SOLVERS)

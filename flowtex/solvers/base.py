@@ -21,6 +21,10 @@ class SurfaceForce(Protocol):
 
     Attributes:
         name: The pass's name in the solver's ``passes`` (it runs just before "integrate").
+
+    A force that bounds the explicit step also has ``time_step_limits() -> dict[str, float]``,
+    each named limit [s] (e.g. flowtex.tension's capillary waves), which the step planner keeps
+    beside its own (flowtex.simulation).
     """
 
     name: str
