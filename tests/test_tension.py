@@ -156,7 +156,8 @@ def test_a_resting_drop_holds_the_laplace_pressure_within_five_percent(radius):
     pressure are mean-field integrals, and the particles are not a mean field (none lie closer than
     about 0.8 spacings, and the cohesion compresses the film by 14%). The cohesion's own pressure
     is some 35 to 100 times the Laplace pressure and the equation of state's takes it up, so the
-    jump is a small difference of two large pressures, each a few percent uneven over the drop. A shape from
+    jump is a small difference of two large pressures, each a few percent uneven over the drop.
+    Over four seedings the sixteen drops average 1.61 sigma/R (0.67 to 2.42). A shape from
     the sums over the hexagonal packing instead zeroes that pressure but bonds the particles into
     a crystal that no longer rounds (flowtex/tension.py)."""
     drop = resting_drop(radius)
