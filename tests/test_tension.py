@@ -8,13 +8,12 @@ import numpy as np
 import pytest
 import warp as wp
 
-from flowtex.particles import particles_at, seed_particles
+from flowtex.particles import seed_particles
 from flowtex.primitives import rectangle
 from flowtex.scene import Fluid, Scene, Source
 from flowtex.simulation import Simulation
 from flowtex.surface import Surface
 from flowtex.tension import SHAPE, ZERO_PRESSURE_Q, cohesion_constant
-from flowtex.validation import _locate_on_rectangle
 
 INTO_THE_PLANE = (0.0, 0.0, -9.81)
 SQUARE = Source(kind="uv_rect", rect=(0.4, 0.4, 0.6, 0.6))  # 0.2 m across, in the middle
@@ -97,8 +96,8 @@ def test_a_square_patch_pulls_itself_round_and_without_tension_stays_square(solv
 
 def test_the_pair_shape_frees_sigma_across_a_cut_and_adds_no_pressure_in_the_mean_field():
     """The derivation's two integrals (flowtex/tension.py), by quadrature: a cut's freed pair energy
-    :math:`-\\int_0^1 q^2 \\epsilon\\, dq` is one (sigma), the virial :math:`\\int_0^1 q\\, \\epsilon\\, dq` zero, and the
-    force is the shape's derivative."""
+    :math:`-\\int_0^1 q^2 \\epsilon\\, dq` is one (sigma), the virial :math:`\\int_0^1 q\\, \\epsilon\\, dq`
+    zero, and the force is the shape's derivative."""
     q = (np.arange(200_000) + 0.5) / 200_000
     shape = SHAPE * (1 - q) ** 3 * (ZERO_PRESSURE_Q - q)
     assert -np.mean(q**2 * shape) == pytest.approx(1.0, rel=1e-8)
