@@ -99,6 +99,8 @@ class FilmArrays:
     fluid_area: wp.array(dtype=wp.float64)
     fluid_drying_time: wp.array(dtype=wp.float64)
     with_absorbency: int
+    # 1 where the film keeps the phases itself (no drip pass writes the step's phases first)
+    owns_phases: int
     absorbency: wp.array2d(dtype=float)
     absorption_rate: wp.float64
 
@@ -152,6 +154,9 @@ def settle_film(
         volume_out[i] = volume
         return
     volume_out[i] = volume
+    if film.owns_phases:
+        # the other state's phases are a step old (or, after a restore, older): this one is on the surface
+        phase_out[i] = ON_SURFACE
     if phase_out[i] != ON_SURFACE:
         return
     dt = wp.float64(step_dt[0])
@@ -290,6 +295,7 @@ class Film:
         data.fluid_drying_time = wp.array([f.drying_time or NEVER for f in scene.fluids], dtype=wp.float64,
                                           device=device)
         data.with_absorbency = int(scene.absorbency is not None)
+        data.owns_phases = 0
         porous = np.zeros((1, 1), dtype=np.float32)
         if scene.absorbency is not None:
             porous = np.asarray(Image.open(scene.absorbency).convert("L"), dtype=np.float32) / 255.0
@@ -317,6 +323,7 @@ class Film:
         texels[:, FLUID] = -1.0
         state.texel_film = wp.array(texels, dtype=wp.float64, device=device)
         state.film_clock = wp.zeros(1, dtype=wp.float64, device=device)
+        self.arrays.owns_phases = int(state.particle_airborne is None)
         if state.particle_airborne is None:
             state.particle_airborne = wp.zeros(state.particle_count, dtype=wp.int32, device=device)
 

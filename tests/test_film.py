@@ -278,3 +278,23 @@ def test_uvs_that_spill_over_the_square_s_edge_keep_a_film_and_uvs_on_tile_1002_
 class _NoBaker:
     def dye_conservation(self):
         return {}
+
+
+def test_the_bake_s_calibration_leaves_the_balance_exact_and_the_run_unchanged():
+    """A bake times a few steps and restores the simulation (Simulation.estimate_seconds): the
+    second state's phases are then older than the first's, and parcels that had settled in the
+    calibration must not stay settled there (they kept their volume and left the balance)."""
+    from flowtex.primitives import uv_sphere
+
+    scene = Scene(fluids=[Fluid(name="paint", deposit_rate=1e-4)], particle_count=200, resolution=32)
+    surface = Surface.from_mesh(uv_sphere(), device="cpu")
+    runs = []
+    for calibrate in (False, True):
+        simulation = Simulation(surface, *seed_particles(surface, scene), scene)
+        if calibrate:
+            simulation.estimate_seconds(2)
+        simulation.advance_frame(2)
+        runs.append(simulation)
+    plain, calibrated = (run.film.volume_balance(run.state) for run in runs)
+    assert calibrated["relative_error"] < 1e-12 and calibrated == plain
+    np.testing.assert_array_equal(runs[1].state.particle_volume.numpy(), runs[0].state.particle_volume.numpy())
