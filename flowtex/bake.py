@@ -26,7 +26,7 @@ from flowtex.mesh_io import MeshData, load_mesh, with_base_texture, write_obj
 from flowtex.output_folder import claim_folder, read_report
 from flowtex.particles import placement_note, seed_particles
 from flowtex.report import describe, flowtex_version, measurements, write_report
-from flowtex.scene import Scene
+from flowtex.scene import Scene, default_scene
 from flowtex.simulation import Simulation
 from flowtex.state import State
 from flowtex.surface import Surface
@@ -277,7 +277,7 @@ def bake(
     Raises:
         FlowtexError: Bad input, or a simulation that cannot continue; the message says why.
     """
-    scene = scene if scene is not None else Scene()
+    scene = scene if scene is not None else default_scene()
     if usd or usdz:
         from flowtex.usd_export import require_usd
 

@@ -882,6 +882,9 @@ class Baker:
 
     def gather(self, state: State) -> None:
         """Sums the particles of ``state`` at every covered texel (on the device)."""
+        if self.film is not None and state.texel_film is None:
+            raise FlowtexError("baker: the scene leaves a film but the state has none; build the state's "
+                               "Simulation first (it attaches the film's arrays)")
         device = self.device
         for accumulator in (self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity, self.texel_trail,
                             self.texel_trail_fluid, self.texel_slope):

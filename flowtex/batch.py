@@ -26,7 +26,7 @@ from typing import Callable, Iterable
 from flowtex.errors import FlowtexError
 from flowtex.images import write_atomically
 from flowtex.mesh_io import MESH_FORMATS
-from flowtex.scene import Scene
+from flowtex.scene import Scene, default_scene
 
 SUMMARY_JSON = "batch.json"
 SUMMARY_CSV = "batch.csv"
@@ -205,7 +205,7 @@ def batch(
         raise FlowtexError(f"retries = {retries}, cpus_per_task = {cpus_per_task}, jobs = {jobs}: retries must be 0 "
                            "or more, cpus_per_task above 0, jobs 1 or more")
     ray = _import_ray()
-    scene = scene if scene is not None else Scene()
+    scene = scene if scene is not None else default_scene()
     scene.validate()
     assets = [Path(a).absolute() for a in assets]
     if not assets:

@@ -118,6 +118,8 @@ def time_frame(mesh: MeshData, scene: Scene, device=None, repeats: int = 15) -> 
     with wp.ScopedDevice(device):
         surface = Surface.from_mesh(mesh, device=device)
         particles, state = seed_particles(surface, scene, poisson=False)
+        # the simulation gives the state what the scene's passes keep (the film's texels, the drips' phases)
+        state = Simulation(surface, particles, state, scene).state
         texel_map = build_bake_texel_map(mesh, scene.resolution, device=device)
         baker = Baker(surface, particles, texel_map, scene, mesh)
         baker.bake(state)

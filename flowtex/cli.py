@@ -17,7 +17,7 @@ from pathlib import Path
 import flowtex
 from flowtex.batch import DEFAULT_RETRIES
 from flowtex.errors import FlowtexError
-from flowtex.scene import FORMATS, MAP_NAMES, NORMAL_CONVENTIONS, SOLVERS, TIME_STEP_FACTOR, Fluid, Scene
+from flowtex.scene import FORMATS, MAP_NAMES, NORMAL_CONVENTIONS, SOLVERS, TIME_STEP_FACTOR, Fluid, Scene, default_scene, paint
 from flowtex.scene_file import load_scene
 from flowtex.schema import value_problem
 from flowtex.study import StudyGrid
@@ -31,10 +31,10 @@ def _fluids(text: str) -> list[Fluid]:
         count = int(text)
         if count < 1:
             raise argparse.ArgumentTypeError("at least one fluid")
-        return [Fluid(name=f"fluid{i + 1}") for i in range(count)]
+        return [paint(f"fluid{i + 1}") for i in range(count)]
     fluids = []
     for i, name in enumerate(text.split(",")):
-        fluids.append(Fluid(name=f"fluid{i + 1}", color=_color(name.strip())))
+        fluids.append(paint(f"fluid{i + 1}", color=_color(name.strip())))
     return fluids
 
 
@@ -294,7 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def scene_from_args(args: argparse.Namespace) -> Scene:
-    scene = load_scene(args.scene) if args.scene else Scene()
+    scene = load_scene(args.scene) if args.scene else default_scene()
     overrides = {"resolution": args.resolution, "frames": args.frames, "fps": args.fps,
                  "particle_count": args.particles, "gravity": args.gravity, "maps": args.maps,
                  "seed": args.seed, "meters_per_unit": args.meters_per_unit, "solver": args.solver,
@@ -478,7 +478,7 @@ def run_study_command(args: argparse.Namespace) -> int:
                      time_step_factors=args.time_step_factors)
     scene = None
     if args.scene is not None or args.frames is not None or args.resolution is not None:
-        scene = load_scene(args.scene) if args.scene else Scene()
+        scene = load_scene(args.scene) if args.scene else default_scene()
         for key, value in {"frames": args.frames, "resolution": args.resolution}.items():
             if value is not None:
                 setattr(scene, key, value)
@@ -503,7 +503,7 @@ def run_bench_command(args: argparse.Namespace) -> int:
     from flowtex.mesh_io import load_mesh
 
     mesh = load_mesh(args.mesh)
-    scene = load_scene(args.scene) if args.scene else Scene()
+    scene = load_scene(args.scene) if args.scene else default_scene()
     progress = _ProgressBar("case", "bench", args.quiet)
     try:
         result = run_bench(mesh, scene, solvers=args.solvers, particle_counts=args.particles,

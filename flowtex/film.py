@@ -470,7 +470,7 @@ def compose_film_stain_image(
     fluid's) opacity, so the stain shows how much is left, not only where fluid was; RGB is the
     dye that passed (the baker's stain colour; where the fluid's path left none, as at the rim
     of the residue a parcel lays over its width, the colour of the fluid that left the residue),
-    darkened by :func:`wet_albedo` while the residue is wet."""
+    darkened by :func:`wet_albedo` as far as the wet residue's own opacity covers the texel."""
     i = wp.tid()
     s = image_source[i]
     value = clear
@@ -481,8 +481,10 @@ def compose_film_stain_image(
             rgb = fluid_color[residue_fluid[s]]
             if texel[3] > 0.0:
                 rgb = wp.vec3(texel[0], texel[1], texel[2])
-            if residue_wet[s] > 0.0:
-                rgb = wp.vec3(wet_albedo(rgb[0]), wet_albedo(rgb[1]), wet_albedo(rgb[2]))
+            # darkened as far as the wet film covers (its own opacity): fully under a wet film that
+            # hides what is below, hardly at all under a trace, and not once it dried
+            wet = residue_wet[s]
+            rgb = rgb + wet * (wp.vec3(wet_albedo(rgb[0]), wet_albedo(rgb[1]), wet_albedo(rgb[2])) - rgb)
             value = srgba8(srgb8_of_linear12, rgb, unit_to_8bit(opacity))
     image[i] = value
 

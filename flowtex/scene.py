@@ -167,6 +167,22 @@ class Fluid:
     source: Source = _declare(Table(Source, "[fluids.source]"), factory=Source)
 
 
+PAINT = {"viscosity": 0.002, "adhesion": 5.0, "surface_tension": 1.0}
+"""What the default scene's paint has beyond a Fluid's own defaults (each effect off): a paint that
+runs, holds together in rivulets and beads (surface tension), and clings to slopes below 31
+degrees and drips off undersides within 59 degrees of straight down (adhesion). The film a run
+leaves (``deposit_rate``) and drying stay the scene's choice: the film's texels lie in the UV
+square, so a default with them would refuse meshes on UDIM tiles. The default scene is what ``flowtex bake mesh.obj`` runs
+(:func:`default_scene`), a scene file without ``[[fluids]]`` too, and ``--fluids`` makes fluids of
+it; a ``[[fluids]]`` block, and ``Fluid()`` in Python, start from Fluid's defaults and name what
+they want."""
+
+
+def paint(name: str = "paint", **keys) -> Fluid:
+    """A Fluid with PAINT's keys, ``keys`` over them."""
+    return Fluid(name=name, **{**PAINT, **keys})
+
+
 @dataclass
 class Rotation:
     """The model turning in the world at a constant rate, as in the paper's scenes.
@@ -218,7 +234,8 @@ class Scene:
     """Everything a bake needs besides the mesh.
 
     Attributes:
-        fluids: The fluids, 1 to 64, with distinct names.
+        fluids: The fluids, 1 to 64, with distinct names; by default one with every effect off
+            (the command line and a scene file without fluids take :func:`paint`).
         gravity: Gravity in world space [m/s^2]; the mesh's own axes are the world's until a
             rotation turns it.
         rotation: The model's rotation over time, or None for a fixed model.
@@ -334,3 +351,8 @@ class Scene:
         if self.wettability is not None and not any(fluid.adhesion for fluid in self.fluids):
             raise _Invalid(("wettability",), "steers nothing: no fluid has an adhesion above 0; give the fluids "
                            "an adhesion (e.g. adhesion = 5.0) or leave the map out", self.wettability)
+
+
+def default_scene(**keys) -> Scene:
+    """The scene ``flowtex bake mesh.obj`` runs: Scene's defaults with one :func:`paint`."""
+    return Scene(fluids=[paint()], **keys)

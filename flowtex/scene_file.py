@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from flowtex.errors import FlowtexError
-from flowtex.scene import Scene
+from flowtex.scene import Scene, paint
 from flowtex.schema import Key, _check_fields, _from_toml, _Invalid
 
 def load_scene(path: str | os.PathLike) -> Scene:
@@ -39,6 +39,8 @@ def load_scene(path: str | os.PathLike) -> Scene:
         raise FlowtexError(f"{path}: not valid TOML (arrays or tables nested too deeply); fix the syntax") from None
     try:
         scene = _from_toml(Scene, data, (), path.parent)
+        if "fluids" not in data:
+            scene.fluids = [paint()]  # the default scene's paint, as `flowtex bake mesh.obj` runs it
         _check_fields(scene, ())
     except _Invalid as problem:
         line = _line_of(_key_lines(text), problem.key)

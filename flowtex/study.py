@@ -29,7 +29,7 @@ from PIL import Image
 from flowtex.errors import FlowtexError
 from flowtex.images import write_atomically
 from flowtex.mesh_io import MeshData, load_mesh
-from flowtex.scene import FIELD_RESOLUTION, SOLVERS, TIME_STEP_FACTOR, Scene
+from flowtex.scene import FIELD_RESOLUTION, SOLVERS, TIME_STEP_FACTOR, Scene, default_scene
 from flowtex.scene_file import load_scene
 from flowtex.surface import Surface
 from flowtex.texels import build_bake_texel_map, texel_surface_area
@@ -363,7 +363,7 @@ def run_study(
             mesh_name = Path(case.source if isinstance(case, MeshData) else case).stem.strip("<>")
             name = f"{mesh_name}:{Path(scene).stem if isinstance(scene, (str, os.PathLike)) else 'scene'}"
         if not isinstance(scene, Scene):
-            scene = load_scene(scene) if scene is not None else Scene()
+            scene = load_scene(scene) if scene is not None else default_scene()
         scene_case = SceneCase(case, scene, grid.scene_reference(), name=name)
         runner, default = scene_case, scene_case.default
     else:

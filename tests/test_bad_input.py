@@ -129,7 +129,10 @@ def test_read_only_output_folder_exits_2(tmp_path, capsys):
     assert "cannot write to the output folder" in capsys.readouterr().err
 
 
-SIZE_SCENE = Scene(frames=3, resolution=32, particle_count=100, maps=("color", "stain", "wetness", "flow"))
+# a fluid without the default paint's adhesion: its stick-or-slide threshold turns float32 rounding,
+# which differs between mesh sizes, into a different run; what this checks is the units
+SIZE_SCENE = Scene(frames=3, resolution=32, particle_count=100, maps=("color", "stain", "wetness", "flow"),
+                   fluids=[Fluid(name="paint", surface_tension=1.0, deposit_rate=1e-4)])
 
 
 def bake_sphere(out_dir, radius: float) -> tuple[dict, dict[str, np.ndarray]]:
