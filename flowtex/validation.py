@@ -57,7 +57,12 @@ def _wall_of(fluid: Fluid) -> Fluid:
 
 
 def _scene(settings: Settings, fluids: list[Fluid], **values) -> Scene:
-    """The case's scene with the study's numerical settings; mesh units are metres."""
+    """The case's scene with the study's numerical settings; mesh units are metres. The cases
+    hold their fluid with walls of frozen particles (docs/ACCURACY.md, "Walls: frozen particles"),
+    so the mesh's borders beyond them get no boundary samples (``wall = "none"``): samples there
+    would push on the frozen rows and load the basin's pressure (5.4% off at 1914 particles with
+    them, 4.3% without)."""
+    values.setdefault("wall", "none")
     scene = Scene(fluids=fluids, solver=settings.solver, field_resolution=settings.field_resolution,
                   time_step_factor=settings.time_step_factor, particle_count=settings.particle_count,
                   meters_per_unit=1.0, maps=("color",), **values)
