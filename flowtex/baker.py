@@ -980,7 +980,7 @@ class Baker:
                       inputs=[self.texel_trail, math.exp(-self.frame_dt / self.dry_time)],
                       outputs=[self.wetness], device=self.device)
             if self.film is not None:
-                self.film.wet_residue(self.wetness)
+                self.film.wet_residue(self.wetness, self.texel_fraction)
         if buffer is None:
             buffer = self.frame_buffer(self.device)
         for name, slot in self.image_slots.items():
@@ -1078,7 +1078,8 @@ class Baker:
         if name == "color":
             launch = (compose_color_image, texels, [source, fraction, self.texel_dye8, per_fluid, self.clear])
         elif name == "stain" and self.film is not None:
-            launch = self.film.stain_launch(source, self.stain, self.clear, self.fluid_color, self.srgb8_of_linear12)
+            launch = self.film.stain_launch(source, self.stain, fraction, self.clear, self.fluid_color,
+                                             self.srgb8_of_linear12)
         elif name == "stain":
             launch = (compose_stain_image, texels, [source, self.stain, self.clear, self.srgb8_of_linear12])
         elif name == "wetness":

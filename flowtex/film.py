@@ -59,7 +59,7 @@ import numpy as np
 import warp as wp
 from PIL import Image
 
-from flowtex.baker import srgba8, unit_to_8bit
+from flowtex.baker import COVERAGE_START, coverage, srgba8, unit_to_8bit
 from flowtex.errors import FlowtexError
 from flowtex.particles import ParticleModel
 from flowtex.scene import Scene
@@ -448,10 +448,17 @@ def dry_over_residue(residue_dried: wp.array(dtype=wp.int32), wetness: wp.array(
 
 
 @wp.kernel
-def wet_under_residue(residue_wet: wp.array(dtype=float), wetness: wp.array(dtype=float)):
-    """Wetness is at least the wet residue's opacity: the film stays wet until it dries."""
+def wet_under_residue(residue_wet: wp.array(dtype=float), texel_fraction: wp.array(dtype=float),
+                      wetness: wp.array(dtype=float)):
+    """What the film's stain shows wet is wet: the wetness is at least the coverage of the fluid
+    standing on the texel and the wet residue's opacity, the two the stain's alpha is the larger
+    of (a maximum, not a sum: the wetness carries over to the next frame, and adding the residue
+    again each frame would creep towards 1); the film stays wet until it dries."""
     k = wp.tid()
-    wetness[k] = wp.max(wetness[k], residue_wet[k])
+    w = wp.max(wetness[k], residue_wet[k])
+    if texel_fraction[k] > COVERAGE_START:
+        w = wp.max(w, coverage(texel_fraction[k]))
+    wetness[k] = w
 
 
 @wp.kernel
@@ -461,21 +468,28 @@ def compose_film_stain_image(
     stain_opacity: wp.array(dtype=float),
     residue_wet: wp.array(dtype=float),
     residue_fluid: wp.array(dtype=wp.int32),
+    texel_fraction: wp.array(dtype=float),
     clear: wp.uint32,
     fluid_color: wp.array(dtype=wp.vec3),
     srgb8_of_linear12: wp.array(dtype=wp.uint8),
     image: wp.array(dtype=wp.uint32),
 ):
-    """Stain map of a scene with a film, RGBA in sRGB: alpha is the residue's (and absorbed
-    fluid's) opacity, so the stain shows how much is left, not only where fluid was; RGB is the
-    dye that passed (the baker's stain colour; where the fluid's path left none, as at the rim
-    of the residue a parcel lays over its width, the colour of the fluid that left the residue),
-    darkened by :func:`wet_albedo` as far as the wet residue's own opacity covers the texel."""
+    """Stain map of a scene with a film, RGBA in sRGB: what lies on the surface now, the fluid
+    standing there this frame (its coverage, the colour map's alpha) or the residue and the
+    absorbed fluid (their opacity), alpha the larger of the two: the paint where it stands and
+    how much it left where it ran, not only where fluid was. RGB is the dye that
+    passed (the baker's stain colour; where the fluid's path left none, as at the rim of the
+    residue a parcel lays over its width, the colour of the fluid that left the residue),
+    darkened by :func:`wet_albedo` as far as wet fluid covers the texel (the larger of the
+    standing fluid's coverage and the wet residue's opacity)."""
     i = wp.tid()
     s = image_source[i]
     value = clear
     if s >= 0:
-        opacity = stain_opacity[s]
+        standing = float(0.0)
+        if texel_fraction[s] > COVERAGE_START:
+            standing = coverage(texel_fraction[s])
+        opacity = wp.max(standing, stain_opacity[s])
         if opacity > 0.0:
             texel = stain[s]
             rgb = fluid_color[residue_fluid[s]]
@@ -483,7 +497,7 @@ def compose_film_stain_image(
                 rgb = wp.vec3(texel[0], texel[1], texel[2])
             # darkened as far as the wet film covers (its own opacity): fully under a wet film that
             # hides what is below, hardly at all under a trace, and not once it dried
-            wet = residue_wet[s]
+            wet = wp.max(standing, residue_wet[s])
             rgb = rgb + wet * (wp.vec3(wet_albedo(rgb[0]), wet_albedo(rgb[1]), wet_albedo(rgb[2])) - rgb)
             value = srgba8(srgb8_of_linear12, rgb, unit_to_8bit(opacity))
     image[i] = value
@@ -531,13 +545,14 @@ class FilmMaps:
         wp.launch(dry_over_residue, dim=len(self.covered), inputs=[self.residue_dried], outputs=[wetness],
                   device=self.device)
 
-    def wet_residue(self, wetness: wp.array) -> None:
-        """Keeps ``wetness`` (the baker's, advanced for this frame) wet under wet residue."""
-        wp.launch(wet_under_residue, dim=len(self.covered), inputs=[self.residue_wet], outputs=[wetness],
-                  device=self.device)
+    def wet_residue(self, wetness: wp.array, texel_fraction: wp.array) -> None:
+        """Keeps ``wetness`` (the baker's, advanced for this frame) wet under wet residue and
+        standing fluid (``texel_fraction``, the baker's per texel)."""
+        wp.launch(wet_under_residue, dim=len(self.covered), inputs=[self.residue_wet, texel_fraction],
+                  outputs=[wetness], device=self.device)
 
-    def stain_launch(self, source, stain, clear, fluid_color, srgb8_of_linear12):
+    def stain_launch(self, source, stain, texel_fraction, clear, fluid_color, srgb8_of_linear12):
         """The baker's (kernel, dim, inputs) for the stain image."""
         return (compose_film_stain_image, source.shape[0],
-                [source, stain, self.stain_opacity, self.residue_wet, self.residue_fluid, clear, fluid_color,
-                 srgb8_of_linear12])
+                [source, stain, self.stain_opacity, self.residue_wet, self.residue_fluid, texel_fraction, clear,
+                 fluid_color, srgb8_of_linear12])

@@ -298,3 +298,19 @@ def test_the_bake_s_calibration_leaves_the_balance_exact_and_the_run_unchanged()
     plain, calibrated = (run.film.volume_balance(run.state) for run in runs)
     assert calibrated["relative_error"] < 1e-12 and calibrated == plain
     np.testing.assert_array_equal(runs[1].state.particle_volume.numpy(), runs[0].state.particle_volume.numpy())
+
+
+def test_the_stain_shows_the_paint_where_it_stands_before_it_has_left_any_film():
+    """Frame 1 of a scene with a film: nothing has run, so no residue, but the stain shows the
+    poured paint where it stands (its alpha the colour map's coverage), wet; it was blank."""
+    scene = Scene(fluids=[Fluid(name="paint", color=(0.8, 0.5, 0.3), deposit_rate=3e-5, source=TOP_BAND)],
+                  particle_count=120, fps=12.0, resolution=64, maps=("color", "stain", "wetness"))
+    mesh = plane(size=1.0, divisions=8)
+    surface = Surface.from_mesh(mesh, device="cpu")
+    particles, state = seed_particles(surface, scene)
+    simulation = Simulation(surface, particles, state, scene)
+    images = Baker(surface, particles, build_bake_texel_map(mesh, 64, device="cpu"), scene, mesh).bake(simulation.state)
+    standing = images["color"][..., 3] > 0
+    assert standing.mean() > 0.05
+    np.testing.assert_array_equal(images["stain"][..., 3][standing], images["color"][..., 3][standing])
+    assert np.all(images["wetness"][standing] >= images["color"][..., 3][standing] - 1)
