@@ -19,24 +19,26 @@ def test_there_are_samples():
     assert len(SAMPLES) >= 3
 
 
-def sample_mesh(path: Path):
-    """The mesh a sample's ``# mesh:`` line names (relative to the repository), where it is
-    there, else the gallery's UV sphere: a source placed on that mesh must cover part of it."""
-    for line in path.read_text().splitlines():
-        if line.startswith("# mesh:"):
-            mesh = path.parent.parent / line[len("# mesh:"):].strip()
-            if mesh.is_file():
-                return mesh
+def sample_mesh(path: Path, monkeypatch):
+    """The mesh a sample's ``# mesh:`` line names (relative to the repository; the gallery's
+    reading of the line), where it is there, else a UV sphere: a source placed on that mesh must
+    cover part of it."""
+    monkeypatch.syspath_prepend(str(path.parent.parent / "docs"))
+    from make_gallery import read_sample
+
+    named = read_sample(path).mesh
+    if named is not None and (path.parent.parent / named).is_file():
+        return path.parent.parent / named
     return uv_sphere()
 
 
 @pytest.mark.parametrize("path", SAMPLES, ids=lambda p: p.stem)
-def test_sample_scene_loads_and_bakes(path, tmp_path):
+def test_sample_scene_loads_and_bakes(path, tmp_path, monkeypatch):
     scene = load_scene(path)
     assert path.read_text().startswith("# "), "each sample says in one line what it shows"
     # "auto": a field map below what its kernels need makes the bake "unstable" (flowtex.indicators)
     scene.frames, scene.resolution, scene.particle_count, scene.field_resolution = 2, 48, 150, "auto"
-    result = bake(sample_mesh(path), scene, out_dir=tmp_path, device="cpu")
+    result = bake(sample_mesh(path, monkeypatch), scene, out_dir=tmp_path, device="cpu")
     assert result.report["status"] == "finished"
     assert ("rotation" in result.report["passes"]) == (scene.rotation is not None)
     assert ("obstacles" in result.report["passes"]) == bool(scene.obstacles)
