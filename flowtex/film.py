@@ -59,7 +59,7 @@ import numpy as np
 import warp as wp
 from PIL import Image
 
-from flowtex.baker import COVERAGE_START, coverage, srgba8, unit_to_8bit
+from flowtex.baker import coverage, srgba8, unit_to_8bit
 from flowtex.errors import FlowtexError
 from flowtex.particles import ParticleModel
 from flowtex.scene import Scene
@@ -455,10 +455,7 @@ def wet_under_residue(residue_wet: wp.array(dtype=float), texel_fraction: wp.arr
     of (a maximum, not a sum: the wetness carries over to the next frame, and adding the residue
     again each frame would creep towards 1); the film stays wet until it dries."""
     k = wp.tid()
-    w = wp.max(wetness[k], residue_wet[k])
-    if texel_fraction[k] > COVERAGE_START:
-        w = wp.max(w, coverage(texel_fraction[k]))
-    wetness[k] = w
+    wetness[k] = wp.max(wp.max(wetness[k], residue_wet[k]), coverage(texel_fraction[k]))
 
 
 @wp.kernel
@@ -486,9 +483,7 @@ def compose_film_stain_image(
     s = image_source[i]
     value = clear
     if s >= 0:
-        standing = float(0.0)
-        if texel_fraction[s] > COVERAGE_START:
-            standing = coverage(texel_fraction[s])
+        standing = coverage(texel_fraction[s])
         opacity = wp.max(standing, stain_opacity[s])
         if opacity > 0.0:
             texel = stain[s]
