@@ -34,6 +34,8 @@ POISSON_LIMIT = 300_000
 # A timed block runs at least this long, so the host's timer and the synchronisation are noise.
 BLOCK_SECONDS = 0.02
 MAX_BLOCK_STEPS = 200
+# Steps a warm-up runs between plans of its time step.
+WARMUP_BLOCK = 10
 
 
 @dataclass
@@ -87,8 +89,13 @@ def _steps_per_block(step_ms: float) -> int:
     return max(1, min(MAX_BLOCK_STEPS, math.ceil(BLOCK_SECONDS * 1e3 / max(step_ms, 1e-6))))
 
 
-def time_step(mesh: MeshData, scene: Scene, device=None, repeats: int = 15) -> StepTiming:
-    """The full step of ``scene.solver`` for ``scene.particle_count`` particles on ``mesh``."""
+def time_step(mesh: MeshData, scene: Scene, device=None, repeats: int = 15,
+              warmup_steps: int | None = None) -> StepTiming:
+    """The full step of ``scene.solver`` for ``scene.particle_count`` particles on ``mesh``.
+
+    The warm-up is two frames, or with ``warmup_steps`` that many steps, each block of
+    WARMUP_BLOCK at the stable step planned before it: a viscous paint at 1M particles needs
+    about 14,000 steps a frame, more than a benchmark should spend before its timed blocks."""
     device = resolve_device(device)
     with wp.ScopedDevice(device):
         surface = Surface.from_mesh(mesh, device=device)
@@ -98,7 +105,10 @@ def time_step(mesh: MeshData, scene: Scene, device=None, repeats: int = 15) -> S
         seed_s = time.perf_counter() - start
         simulation = Simulation(surface, particles, state, replace(scene, max_substeps=1_000_000))
         # compiles the kernels, captures the step and relaxes the placement's clumps
-        simulation.advance_frame(2)
+        if warmup_steps is None:
+            simulation.advance_frame(2)
+        for _ in range(math.ceil((warmup_steps or 0) / WARMUP_BLOCK)):
+            simulation.run_steps(WARMUP_BLOCK, simulation.stable_dt()[0])
         dt, _ = simulation.stable_dt()
         first = median_ms(lambda: simulation.run_steps(1, dt), 3, 1)
         inner = _steps_per_block(first)
