@@ -11,6 +11,7 @@ import pytest
 import warp as wp
 
 from flowtex.errors import FlowtexError
+from flowtex.indicators import ENERGY_RATIO_LIMIT
 from flowtex.particles import particles_at
 from flowtex.primitives import plane, rectangle, uv_sphere
 from flowtex.scene import Fluid, Obstacle, Scene
@@ -268,14 +269,14 @@ OBSTACLE_CORNER = ((-0.3, -0.2), [Obstacle(kind="box", lower=(-1.0, -1.0, -1.0),
 ENERGY_MARGIN = 0.02
 
 
-def collapse(device, corner, obstacles, fluid: Fluid, frames=24):
+def collapse(device, corner, obstacles, fluid: Fluid, frames=24, time_step_factor=1.0):
     """A column 0.1 wide and 0.4 high of paint at rest in the corner ``corner`` of walls, let go;
     returns each frame's largest speed over sqrt(2 g dh), dh the highest particle's height above
     the corner's floor, and its total energy's rise since the start over the potential energy
     released (the most over the run)."""
     spacing = 0.02
     xy = hexagonal_lattice(corner, (corner[0] + 0.1, corner[1] + 0.4), spacing)
-    scene = Scene(fluids=[fluid], obstacles=obstacles, fps=24.0)
+    scene = Scene(fluids=[fluid], obstacles=obstacles, fps=24.0, time_step_factor=time_step_factor)
     simulation = lattice_simulation(device, xy, scene, spacing)
     g = float(np.linalg.norm(simulation.gravity_world))
     drop = float(simulation.state.particle_x.numpy()[:, 1].max()) - corner[1] / simulation.surface.stats.length_unit
@@ -322,6 +323,19 @@ def test_frictionless_column_collapsing_beside_walls_never_gains_energy(device, 
     _, rise, simulation = collapse(device, *corner, Fluid(drag=0.0))
     assert rise.max() < ENERGY_MARGIN
     assert simulation.stats.lost_particles == 0
+
+
+def test_energy_indicator_catches_the_step_error_of_an_impact_and_not_a_shorter_step(device):
+    # The frictionless column hits the obstacles' floor in its third frame. At the full step the
+    # total energy (flowtex.walls.total_energy) rose from 3.68 at the end of frame 0 to 6.69 at
+    # frame 2, so the kinetic energy reached 1.04 times what gravity and compression gave it since
+    # frame 0, and the report's indicator must say so; at half the step it fell (3.63 to 3.31),
+    # and the indicator read 0.96 with no warning. Dividing the compression energy by each
+    # particle's pressure moment changed neither (it is a few percent of the energy here).
+    full = collapse(device, *OBSTACLE_CORNER, Fluid(drag=0.0), frames=3)[2].bounds
+    half = collapse(device, *OBSTACLE_CORNER, Fluid(drag=0.0), frames=3, time_step_factor=0.5)[2].bounds
+    assert full.energy_ratio > ENERGY_RATIO_LIMIT and "energy" in full.warned
+    assert half.energy_ratio < ENERGY_RATIO_LIMIT and not half.warned
 
 
 def test_sorted_cells_add_the_same_walls_as_neighbour_lists(device):
