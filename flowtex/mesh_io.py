@@ -210,7 +210,7 @@ def load_mesh(path: str | os.PathLike, *, udim: bool | None = None) -> MeshData:
 
     part_face_counts = [len(part.faces) for part in parts]
     face_part = np.repeat(np.arange(len(parts), dtype=np.int32), part_face_counts)
-    materials, part_material = _distinct_materials(parts)
+    materials, part_material = _distinct_materials(parts, path.parent)
     face_material = part_material[face_part]
     source_face_uvs = _source_face_uvs(parts)
 
@@ -294,15 +294,17 @@ def with_base_texture(mesh: MeshData, path: str | os.PathLike) -> MeshData:
     if mesh.source_face_uvs is None:
         raise FlowtexError(f"{mesh.source.name} has no UVs of its own, so the base texture {path.name} has no "
                            "place on it; export the mesh with the UVs the texture was painted in")
-    if TILE_TOKEN in path.name:
-        files = tile_files(path)
-        if not files:
-            raise FlowtexError(f"{path}: no UDIM tiles of that name ({path.name.replace(TILE_TOKEN, '1001')}, ...); "
-                               "check the name and folder")
-        texture = {tile: _read_texture(file) for tile, file in files.items()}
-    else:
-        texture = _read_texture(path)
+    texture = _read_tile_set(path) if TILE_TOKEN in path.name else _read_texture(path)
     return replace(mesh, materials=tuple(replace(m, base_texture=texture) for m in mesh.materials))
+
+
+def _read_tile_set(pattern: Path) -> dict[int, PIL.Image.Image]:
+    """The colour textures of the UDIM set named ``pattern`` (``albedo.<UDIM>.png``), by tile."""
+    files = tile_files(pattern)
+    if not files:
+        raise FlowtexError(f"{pattern}: no UDIM tiles of that name ({pattern.name.replace(TILE_TOKEN, '1001')}, ...); "
+                           "check the name and folder")
+    return {tile: _read_texture(file) for tile, file in files.items()}
 
 
 def _read_texture(path: Path) -> PIL.Image.Image:
@@ -355,7 +357,7 @@ def _read_scene(path: Path) -> trimesh.Scene:
     source, options = path, {}
     if format_name == "OBJ":
         # Without split_objects an OBJ's `o` objects that share a material would become one part.
-        options = {"split_objects": True, "resolver": _Utf8Resolver(path)}
+        options = {"split_objects": True, "resolver": _MtlResolver(path)}
         text = _as_utf8(path.read_bytes())
         if text is not None:
             source = io.BytesIO(text)
@@ -380,15 +382,30 @@ def _as_utf8(data: bytes) -> bytes | None:
     return None
 
 
-class _Utf8Resolver(trimesh.resolvers.FilePathResolver):
-    """Finds an OBJ's material libraries beside it, as trimesh does, and hands them over as UTF-8."""
+MTL_UDIM_KEY = "flowtex_map_kd_udim"
+"""What an MTL's ``map_Kd`` line naming a UDIM set is renamed to before trimesh reads it: trimesh
+can open one image alone and forgets the name it failed on, but keeps the words of keys it doesn't
+know in the material's kwargs."""
+
+
+class _MtlResolver(trimesh.resolvers.FilePathResolver):
+    """Finds an OBJ's material libraries beside it, as trimesh does, and hands them over as UTF-8,
+    with each ``map_Kd`` that names a UDIM set renamed to ``MTL_UDIM_KEY``."""
 
     def get(self, name: str) -> bytes:
         data = super().get(name)
         if not name.lower().endswith(".mtl"):
             return data
-        text = _as_utf8(data)
-        return data if text is None else text
+        text = (_as_utf8(data) or data).decode("utf-8")
+        return "\n".join(_renamed_udim_map(line) for line in text.splitlines()).encode("utf-8")
+
+
+def _renamed_udim_map(mtl_line: str) -> str:
+    """An MTL line, with its ``map_Kd`` keyword renamed to ``MTL_UDIM_KEY`` where it names a UDIM set."""
+    words = mtl_line.split(None, 1)
+    if len(words) == 2 and words[0].lower() == "map_kd" and TILE_TOKEN in words[1]:
+        return f"{MTL_UDIM_KEY} {words[1]}"
+    return mtl_line
 
 
 def _flatten(scene: trimesh.Scene, path: Path) -> list[_Part]:
@@ -599,8 +616,9 @@ def _overlapping_uv_faces(face_uvs: np.ndarray, resolution: int) -> tuple[int, n
     return len(shared), pairs
 
 
-def _distinct_materials(parts: list[_Part]) -> tuple[tuple[Material, ...], np.ndarray]:
+def _distinct_materials(parts: list[_Part], folder: Path) -> tuple[tuple[Material, ...], np.ndarray]:
     """The distinct materials of the parts, and each part's index into them, shape (parts,), int32.
+    An MTL's UDIM texture sets are read from ``folder``, the OBJ's.
 
     Materials count as one when what flowtex keeps of them (name, base colour, texture pixels) is
     equal, so an OBJ's placeholder materials and a GLB's copies of one material come out once.
@@ -613,10 +631,8 @@ def _distinct_materials(parts: list[_Part]) -> tuple[tuple[Material, ...], np.nd
     for part_index, part in enumerate(parts):
         source = id(part.material)
         if source not in index_of_source:
-            material = _convert_material(part.material, fallback_name=f"material_{len(materials)}")
-            texture = material.base_texture
-            texture_key = None if texture is None else (texture.mode, texture.size, hash(texture.tobytes()))
-            content = (material.name, material.base_color, texture_key)
+            material = _convert_material(part.material, f"material_{len(materials)}", folder)
+            content = (material.name, material.base_color, _texture_key(material.base_texture))
             if content not in index_of_content:
                 index_of_content[content] = len(materials)
                 materials.append(material)
@@ -625,8 +641,17 @@ def _distinct_materials(parts: list[_Part]) -> tuple[tuple[Material, ...], np.nd
     return tuple(materials), part_material
 
 
-def _convert_material(material: trimesh.visual.material.Material | None, fallback_name: str) -> Material:
-    """Keep what flowtex needs of a trimesh material: its name, base colour and colour texture."""
+def _texture_key(texture: PIL.Image.Image | dict[int, PIL.Image.Image] | None) -> tuple | None:
+    """What tells textures apart by their pixels (a UDIM set's by its tiles')."""
+    if isinstance(texture, dict):
+        return tuple((tile, _texture_key(image)) for tile, image in texture.items())
+    return None if texture is None else (texture.mode, texture.size, hash(texture.tobytes()))
+
+
+def _convert_material(material: trimesh.visual.material.Material | None, fallback_name: str,
+                      folder: Path) -> Material:
+    """Keep what flowtex needs of a trimesh material: its name, base colour and colour texture
+    (for an MTL's ``map_Kd`` naming a UDIM set, that set, read from ``folder``)."""
     if isinstance(material, PBRMaterial):
         factor = material.baseColorFactor
         base_color = (1.0, 1.0, 1.0, 1.0) if factor is None else tuple(float(c) / 255.0 for c in factor)
@@ -637,10 +662,12 @@ def _convert_material(material: trimesh.visual.material.Material | None, fallbac
         kd = np.atleast_1d(np.asarray(material.kwargs.get("kd", 1.0), dtype=np.float64))
         rgb = kd[:3] if len(kd) >= 3 else np.repeat(kd[0], 3)
         base_color = (*(float(c) for c in rgb), 1.0)
-        texture = material.image
+        tile_set = material.kwargs.get(MTL_UDIM_KEY)
+        # trimesh keeps a key's words; the line's file name is those words rejoined
+        texture = material.image if tile_set is None else _read_tile_set(folder / " ".join(tile_set))
     else:
         return DEFAULT_MATERIAL
-    if texture is not None:
+    if isinstance(texture, PIL.Image.Image):
         texture = texture.convert("RGBA" if texture.has_transparency_data else "RGB")
     return Material(name=material.name or fallback_name, base_color=base_color, base_texture=texture)
 

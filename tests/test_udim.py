@@ -228,11 +228,21 @@ def write_tile_textures(folder: Path, tops_and_bottoms: dict) -> Path:
     return folder / "albedo.<UDIM>.png"
 
 
-def test_a_udim_base_texture_set_gives_each_tiles_composite_its_own_tiles_image(tmp_path):
+def name_in_mtl(obj: Path, texture: str) -> Path:
+    """``obj`` given an MTL beside it whose one material has ``map_Kd texture``."""
+    obj.with_suffix(".mtl").write_text(f"newmtl painted\nKd 1 1 1\nmap_Kd {texture}\n")
+    obj.write_text(f"mtllib {obj.with_suffix('.mtl').name}\nusemtl painted\n" + obj.read_text())
+    return obj
+
+
+@pytest.mark.parametrize("named_in", ["scene", "mtl"])
+def test_a_udim_base_texture_set_gives_each_tiles_composite_its_own_tiles_image(tmp_path, named_in):
     # tile 1011, where the paint starts, is not in the set: its faces keep the white material
     halves = {1001: ((200, 30, 30), (30, 200, 30)), 1002: ((30, 30, 200), (220, 220, 40))}
     base = write_tile_textures(tmp_path, halves)
     mesh = write_tiled_plane(tmp_path / "tiles.obj")
+    if named_in == "mtl":
+        mesh, base = name_in_mtl(mesh, base.name), None
     bake(mesh, dye_scene(frames=1, maps=("composite",), base_texture=base), out_dir=tmp_path / "out", device="cpu")
     for tile, (top, bottom) in halves.items():
         composite = np.asarray(Image.open(tmp_path / "out" / f"composite.0001.{tile}.png")).astype(int)
@@ -261,5 +271,8 @@ def test_a_udim_base_texture_set_of_no_files_is_refused(tmp_path):
     from flowtex.mesh_io import with_base_texture
 
     mesh = load_mesh(write_tiled_plane(tmp_path / "tiles.obj"))
-    with pytest.raises(FlowtexError, match=r"no UDIM tiles of that name \(colour.1001.png, ...\)"):
+    message = rf"^{tmp_path}/colour.<UDIM>.png: no UDIM tiles of that name \(colour.1001.png, ...\); check the name and folder$"
+    with pytest.raises(FlowtexError, match=message):
         with_base_texture(mesh, tmp_path / "colour.<UDIM>.png")
+    with pytest.raises(FlowtexError, match=message):
+        load_mesh(name_in_mtl(write_tiled_plane(tmp_path / "named.obj"), "colour.<UDIM>.png"))
