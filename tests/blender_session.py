@@ -274,5 +274,24 @@ if udim.is_dir():
     bpy.ops.wm.open_mainfile(filepath=str(blend))
     bpy.context.scene.frame_set(2)
     facts["udim_reopened_frame_2"] = tiled_image_facts(bpy.data.objects[tiled_name].active_material)
+    # a folder baked again at the same scene frame, on other tiles each time (from the EXR bake's
+    # files): the import finds its tiled images and gives them the report's tiles, even where an
+    # earlier bake's tile 1001 files are left over
+    tiled = bpy.data.objects[tiled_name]
+    bpy.ops.object.select_all(action="DESELECT")
+    tiled.select_set(True)
+    bpy.context.view_layer.objects.active = tiled
+    bpy.context.scene.frame_set(1)
+    retiled, udim_report = WORK / "retiled", json.loads((udim / "report.json").read_text())
+    retiled.mkdir()
+    facts["retiled_tiles"] = []
+    for tiles in ([1001], [1001, 1002], [1002, 1011]):
+        for tile in tiles:
+            for source in udim.glob(f"*.{tile}.exr"):
+                shutil.copy(source, retiled / source.name)
+        udim_report["mesh"]["udim_tiles"] = tiles
+        (retiled / "report.json").write_text(json.dumps(udim_report))
+        bpy.ops.flowtex.import_bake(directory=str(retiled))
+        facts["retiled_tiles"].append(tiled_image_facts(tiled.active_material)["flowtex color"]["tiles"])
 
 (WORK / "session.json").write_text(json.dumps(facts, indent=1))

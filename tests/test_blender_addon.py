@@ -323,6 +323,11 @@ def test_a_saved_file_with_a_udim_bake_plays_on_once_opened_again(session):
         "flowtex colour over base:B_Color", "flowtex colour over base:Factor_Float"]
 
 
+def test_importing_a_folder_baked_again_on_other_tiles_gives_its_images_those_tiles(session):
+    # the same scene frame each time, so only the import can tell the images of their new tiles
+    assert session["retiled_tiles"] == [[1001], [1001, 1002], [1002, 1011]]
+
+
 def test_an_object_with_uvs_on_tiles_bakes_through_the_panel_onto_its_own_tiles(session):
     status = session["udim_addon_status"]
     assert status.startswith("imported 2 frames of color"), status

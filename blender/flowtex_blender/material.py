@@ -96,12 +96,16 @@ def sequence_image(bake: BakeFolder, stem: str):
         # a tiled image's path moves with the frame, so an earlier import's is found by its sequence
         image = next((image for image in bpy.data.images
                       if image.get(_SEQUENCE) is not None and image[_SEQUENCE]["files"] == files), None)
+        imported_before = image is not None
         if image is None:
             image = bpy.data.images.load(str(bake.folder / bake.file_name(stem, 1)), check_existing=True)
             # Blender finds the other tiles from the first one's name, and names them <UDIM>
             image.source = "TILED"
         image[_SEQUENCE] = {"files": files, "frames": bake.sequences[stem]}
         show_frame(bpy.context.scene)
+        if imported_before:
+            # the folder was baked again: show_frame reloads only when the frame's path changes
+            refresh_tiles(image, bake.tiles)
     else:
         image = bpy.data.images.load(str(bake.folder / bake.file_name(stem, 1)), check_existing=True)
         image.source = "SEQUENCE"
@@ -112,6 +116,18 @@ def sequence_image(bake: BakeFolder, stem: str):
     # through: read as Channel Packed, RGB and alpha come as the file holds them
     image.alpha_mode = "CHANNEL_PACKED" if exr else "STRAIGHT"
     return image
+
+
+def refresh_tiles(image, tiles: tuple[int, ...]) -> None:
+    """Reads a tiled image's files again and gives it exactly ``tiles``: a bake made again may
+    have added tiles or dropped some, and Blender keeps a tiled image's tile list until told."""
+    image.reload()
+    for number in tiles:
+        if image.tiles.get(number) is None:
+            image.tiles.new(tile_number=number)
+    # added first: Blender keeps an image's last tile
+    for number in [tile.number for tile in image.tiles if tile.number not in tiles]:
+        image.tiles.remove(image.tiles.get(number))
 
 
 @persistent
