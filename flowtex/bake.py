@@ -317,9 +317,13 @@ def bake(
                   "add composite to --maps")
         masks = [f.source for f in scene.fluids if f.source.kind == "mask"]
         masks += [o for o in scene.obstacles if o.kind == "mask"]
-        if mesh.udim is not None and mesh.udim.tiles != (FIRST_TILE,) and masks and notes:
-            notes(f"{mesh.source.name}: a mask image spans the UV square of tile 1001 alone; on the other "
-                  "UDIM tiles it reads its nearest edge (use uv_rect, a sphere or a box there)")
+        if mesh.udim is not None and mesh.udim.tiles != (FIRST_TILE,) and notes:
+            if masks:
+                notes(f"{mesh.source.name}: a mask image spans the UV square of tile 1001 alone; on the other "
+                      "UDIM tiles it reads its nearest edge (use uv_rect, a sphere or a box there)")
+            if scene.absorbency is not None:
+                notes(f"{mesh.source.name}: the absorbency image spans the UV square of tile 1001 alone; on the "
+                      "other UDIM tiles it reads its nearest edge")
         with wp.ScopedDevice(device):
             with phases("surface"):
                 surface = Surface.from_mesh(mesh, device=device)

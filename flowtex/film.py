@@ -60,12 +60,10 @@ import warp as wp
 from PIL import Image
 
 from flowtex.baker import coverage, srgba8, unit_to_8bit
-from flowtex.errors import FlowtexError
 from flowtex.particles import ParticleModel
 from flowtex.scene import Scene
 from flowtex.state import Control, State
 from flowtex.surface import Surface
-from flowtex.udim import FIRST_TILE, udim_layout
 
 ON_SURFACE = wp.constant(0)
 SETTLED = wp.constant(3)
@@ -89,6 +87,10 @@ class FilmArrays:
     """What the film kernel reads: see :class:`Film`."""
 
     face_uv: wp.array2d(dtype=wp.vec2)
+    # the faces' UVs in the bake image's square (UDIM tiles stacked) and each face's tile's first row
+    face_texel_uv: wp.array2d(dtype=wp.vec2)
+    face_first_row: wp.array(dtype=wp.int32)
+    tile_rows: int
     face_texels_per_length: wp.array(dtype=float)
     face_texel_area: wp.array(dtype=wp.float64)
     width: int
@@ -164,8 +166,13 @@ def settle_film(
     face = face_out[i]
     bary = bary_out[i]
     uv = bary[0] * film.face_uv[face, 0] + bary[1] * film.face_uv[face, 1] + bary[2] * film.face_uv[face, 2]
-    texel = uv_texel(uv, film.width, film.height)
-    centre = texel[0] * film.width + texel[1]
+    at = (bary[0] * film.face_texel_uv[face, 0] + bary[1] * film.face_texel_uv[face, 1]
+          + bary[2] * film.face_texel_uv[face, 2])
+    texel = uv_texel(at, film.width, film.height)
+    # the parcel's texels are its own tile's rows (a UDIM corner may lie a little past its tile's edge)
+    first_row = film.face_first_row[face]
+    last_row = first_row + film.tile_rows - 1
+    centre = wp.clamp(texel[0], first_row, last_row) * film.width + texel[1]
     left = volume
     deposit = wp.float64(0.0)
     claims = int(0)
@@ -209,8 +216,8 @@ def settle_film(
     # the parcel's square in texel coordinates (x along columns, y down the rows), about its UV
     span = wp.float64(wp.clamp(float(film.fluid_width[fluid] / film.meters_per_unit) * film.face_texels_per_length[face],
                                1.0, MAX_STAMP_TEXELS))
-    x = wp.float64(uv[0]) * wp.float64(film.width)
-    y = (wp.float64(1.0) - wp.float64(uv[1])) * wp.float64(film.height)
+    x = wp.float64(at[0]) * wp.float64(film.width)
+    y = (wp.float64(1.0) - wp.float64(at[1])) * wp.float64(film.height)
     half = wp.float64(0.5) * span
     x0, x1 = x - half, x + half
     y0, y1 = y - half, y + half
@@ -220,8 +227,8 @@ def settle_film(
             share = row_share * overlap(x0, x1, c) / span
             if share <= wp.float64(0.0):
                 continue
-            # the square's part past the image's edge lands on the edge texels, so no volume is lost
-            k = wp.clamp(r, 0, film.height - 1) * film.width + wp.clamp(c, 0, film.width - 1)
+            # the square's part past its tile's edge lands on the edge texels, so no volume is lost
+            k = wp.clamp(r, first_row, last_row) * film.width + wp.clamp(c, 0, film.width - 1)
             if deposit > wp.float64(0.0):
                 wp.atomic_add(texel_film, k, RESIDUE, deposit * share)
                 # residue laid as the fluid dries is dry at once (the maps clear its wetness)
@@ -254,7 +261,9 @@ class Film:
     dries or soaks in.
 
     Attributes:
-        width, height: The bake image's size the residue is kept at [texels].
+        width, height: The bake image's size the residue is kept at [texels]: ``resolution``
+            square, or on UDIM tiles (``surface.udim``) one such square a tile, stacked as the
+            baker stacks them (flowtex.udim), so the baker's texels index the residue directly.
         parcel_volume: Each fluid's parcel volume at the pour, V_f = A_f d_f [m^3], float64 (host).
         arrays: The kernel's inputs (:class:`FilmArrays`).
     """
@@ -263,25 +272,31 @@ class Film:
         device = surface.device
         self.surface, self.particles = surface, particles
         mpu = particles.meters_per_simulation_unit
-        self.width = self.height = scene.resolution
+        layout = surface.udim
+        tiles = 1 if layout is None else len(layout.tiles)
+        self.width, self.height = scene.resolution, scene.resolution * tiles
         uvs = surface.host_face_uvs
-        # the residue is kept in the UV square, as the bake image of an atlas is (a face that spills
-        # over its edge, as Spot's do, is clamped to it as the masks are); UVs on UDIM tiles past
-        # 1001 (flowtex.udim's rule) would be stacked by the baker and are refused
-        layout, _ = udim_layout(uvs) if np.isfinite(uvs).all() else (None, "")
-        if layout is not None and layout.tiles != (FIRST_TILE,):
-            raise FlowtexError(f"deposit_rate, drying_time and absorbency keep their residue in the UV square "
-                               f"[0, 1]^2, and this mesh's UVs lie on UDIM tiles {', '.join(map(str, layout.tiles))}; "
-                               "bake with --no-udim or drop those keys")
         area = parcel_areas(particles)
         self.parcel_volume = parcel_volumes(particles, scene)
-        # the area each face's texels cover: 3D area over UV area, per texel of the image
+        # the area each face's texels cover: 3D area over UV area, per texel of a tile (one unit
+        # of UV area in resolution^2 texels)
         uv_edges = uvs[:, 1:] - uvs[:, :1]
         uv_area = 0.5 * np.abs(uv_edges[:, 0, 0] * uv_edges[:, 1, 1] - uv_edges[:, 0, 1] * uv_edges[:, 1, 0])
         per_uv = np.divide(surface.host_face_area, uv_area, out=np.zeros_like(uv_area), where=uv_area > 0.0)
-        texel_area = per_uv * mpu**2 / (self.width * self.height)
+        texel_area = per_uv * mpu**2 / scene.resolution**2
         data = FilmArrays()
+        # the absorbency image is read in the file's UVs, over tile 1001's square as masks are
         data.face_uv = wp.array(uvs.astype(np.float32), dtype=wp.vec2, device=device)
+        # the residue is kept in the bake image's texels: the UV square of an atlas (a face that
+        # spills over its edge, as Spot's do, is clamped to it as the masks are), or each UDIM
+        # tile's block of the stacked image, faces clamped to their own tile's rows
+        data.face_texel_uv = data.face_uv
+        face_block = np.zeros(len(uvs), dtype=np.int32)
+        if layout is not None:
+            data.face_texel_uv = wp.array(layout.stacked_uvs(uvs).astype(np.float32), dtype=wp.vec2, device=device)
+            face_block = layout.face_block.astype(np.int32)
+        data.face_first_row = wp.array(face_block * scene.resolution, dtype=wp.int32, device=device)
+        data.tile_rows = scene.resolution
         # texels per simulation unit across a face: the image side over the length one UV unit spans
         data.face_texels_per_length = wp.array(
             np.divide(self.width, np.sqrt(per_uv), out=np.zeros_like(per_uv), where=per_uv > 0.0).astype(np.float32),

@@ -171,8 +171,7 @@ PAINT = {"viscosity": 0.002, "adhesion": 5.0, "surface_tension": 1.0}
 """What the default scene's paint has beyond a Fluid's own defaults (each effect off): a paint that
 runs, holds together in rivulets and beads (surface tension), and clings to slopes below 31
 degrees and drips off undersides within 59 degrees of straight down (adhesion). The film a run
-leaves (``deposit_rate``) and drying stay the scene's choice: the film's texels lie in the UV
-square, so a default with them would refuse meshes on UDIM tiles. The default scene is what ``flowtex bake mesh.obj`` runs
+leaves (``deposit_rate``) and drying stay the scene's choice. The default scene is what ``flowtex bake mesh.obj`` runs
 (:func:`default_scene`), a scene file without ``[[fluids]]`` too, and ``--fluids`` makes fluids of
 it; a ``[[fluids]]`` block, and ``Fluid()`` in Python, start from Fluid's defaults and name what
 they want."""

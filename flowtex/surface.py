@@ -23,6 +23,7 @@ import numpy as np
 import warp as wp
 
 from flowtex.mesh_io import DEGENERATE_AREA_FRACTION, MeshData
+from flowtex.udim import UdimLayout
 from flowtex.uv import seam_edges, uv_jacobians, uv_metrics
 
 mat32 = wp.types.matrix(shape=(3, 2), dtype=wp.float32)
@@ -99,6 +100,8 @@ class Surface:
         face_area: Area per face, shape (F,), float32 [simulation units^2].
         stats: Topology counts, the area and diagonal, and the length unit.
         bounds: (lower, upper) corners of the bounding box, each shape (3,), float64 [simulation units].
+        udim: The UDIM tiles the bake UVs lie on (the mesh's), which the bake image stacks; None
+            for one image.
     """
 
     device: wp.context.Device
@@ -118,6 +121,7 @@ class Surface:
     host_face_normal: np.ndarray
     host_face_area: np.ndarray
     host_face_uvs: np.ndarray
+    udim: UdimLayout | None = None
 
     mat32 = mat32
 
@@ -175,6 +179,7 @@ class Surface:
             host_face_normal=normal,
             host_face_area=0.5 * double_area,
             host_face_uvs=np.asarray(mesh.face_uvs, dtype=np.float64),
+            udim=mesh.udim,
         )
 
     def simulation_lengths(self, values):

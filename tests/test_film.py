@@ -10,7 +10,6 @@ import pytest
 from PIL import Image
 
 from flowtex.baker import Baker
-from flowtex.errors import FlowtexError
 from flowtex.images import linear_to_srgb8, srgb_to_linear
 from flowtex.film import SETTLED, parcel_areas, parcel_volumes, wet_albedo
 from flowtex.particles import particles_at, seed_particles
@@ -256,23 +255,39 @@ def test_a_checkpoint_restores_the_film_bit_for_bit(tmp_path):
     np.testing.assert_array_equal(simulation.state.particle_volume.numpy(), first[1])
 
 
-def test_uvs_that_spill_over_the_square_s_edge_keep_a_film_and_uvs_on_tile_1002_are_refused():
+def test_uvs_that_spill_over_the_square_s_edge_keep_a_film():
     """An atlas whose UVs reach a little past [0, 1] (Spot's run from -0.052 to 1.0007) is baked
-    into the UV square, and so is its residue; UVs on another UDIM tile would be stacked by the
-    baker, so the film refuses them naming the fix."""
+    into the UV square, and so is its residue."""
     scene = Scene(fluids=[Fluid(name="paint", deposit_rate=2e-5, source=TOP_BAND)], particle_count=40,
                   fps=24.0, resolution=32)
     mesh = plane(size=1.0, divisions=8)
     spilling = dataclasses.replace(mesh, face_uvs=mesh.face_uvs * 1.06 - 0.05)
     simulation, _, _ = simulate(scene, frames=2, mesh=spilling)
     assert simulation.film.volume_balance(simulation.state)["residue_m3"] > 0.0
-    surface = Surface.from_mesh(dataclasses.replace(mesh, face_uvs=mesh.face_uvs + np.array([1.0, 0.0])),
-                                device="cpu")
-    blob = Source(kind="sphere", center=(0.0, 0.3, 0.0), radius=0.1)
-    scene = dataclasses.replace(scene, fluids=[dataclasses.replace(scene.fluids[0], source=blob)])
-    particles, state = seed_particles(surface, scene)
-    with pytest.raises(FlowtexError, match="UDIM tiles 1002.*--no-udim"):
-        Simulation(surface, particles, state, scene)
+
+
+def test_on_udim_tiles_the_residue_lies_on_its_own_tile_and_the_balance_stays_exact(tmp_path):
+    """A 2 x 1 plane whose halves fill tiles 1001 and 1002; paint poured at the top of the second
+    half (v up to 1, the tile's edge) runs down it (gravity along the plane), leaves a film and
+    dries. The film's texels are the baker's stacked tiles, so the residue shows in tile 1002's
+    stain and none in 1001's (whose block lies just above 1002's: a parcel's square at the edge
+    keeps to its own tile), and residue + moving + absorbed = poured to round-off."""
+    from flowtex.bake import bake
+    from test_udim import write_tiled_plane
+
+    mesh = write_tiled_plane(tmp_path / "tiles.obj", offsets=[(0, 0), (1, 0)], span=1.0)
+    scene = Scene(fluids=[Fluid(name="paint", deposit_rate=2e-5, drying_time=0.15,
+                                source=Source(kind="sphere", center=(1.5, 0.0, 0.8), radius=0.25))],
+                  particle_count=120, fps=12.0, frames=3, resolution=32, gravity=(0.0, 0.0, -9.81), maps=("stain",))
+    result = bake(mesh, scene, out_dir=tmp_path / "out", device="cpu")
+    balance = result.report["errors"]["volume_balance"]
+    assert balance["residue_m3"] > 0.0 and balance["moving_m3"] == 0.0, "dried by frame 3"
+    assert balance["relative_error"] < 1e-12
+    stain = {tile: np.asarray(Image.open(tmp_path / "out" / f"stain.0003.{tile}.png")) for tile in (1001, 1002)}
+    assert (stain[1001][..., 3] == 0).all()
+    rows, cols = np.nonzero(stain[1002][..., 3])
+    # about the pour's u (0.5), from the tile's top row down
+    assert len(rows) > 20 and rows.min() == 0 and abs(cols.mean() - 15.5) < 3
 
 
 class _NoBaker:
