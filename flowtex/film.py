@@ -165,6 +165,7 @@ def settle_film(
     fluid = particle_fluid[i]
     face = face_out[i]
     bary = bary_out[i]
+    # the absorbency's UV and the film's texel position, where the step ended
     uv = bary[0] * film.face_uv[face, 0] + bary[1] * film.face_uv[face, 1] + bary[2] * film.face_uv[face, 2]
     at = (bary[0] * film.face_texel_uv[face, 0] + bary[1] * film.face_texel_uv[face, 1]
           + bary[2] * film.face_texel_uv[face, 2])
@@ -285,7 +286,7 @@ class Film:
         per_uv = np.divide(surface.host_face_area, uv_area, out=np.zeros_like(uv_area), where=uv_area > 0.0)
         texel_area = per_uv * mpu**2 / scene.resolution**2
         data = FilmArrays()
-        # the absorbency image is read in the file's UVs, over tile 1001's square as masks are
+        # the absorbency image is read in the bake UVs (on UDIM tiles over tile 1001's square, as masks are)
         data.face_uv = wp.array(uvs.astype(np.float32), dtype=wp.vec2, device=device)
         # the residue is kept in the bake image's texels: the UV square of an atlas (a face that
         # spills over its edge, as Spot's do, is clamped to it as the masks are), or each UDIM

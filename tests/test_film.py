@@ -290,6 +290,22 @@ def test_on_udim_tiles_the_residue_lies_on_its_own_tile_and_the_balance_stays_ex
     assert len(rows) > 20 and rows.min() == 0 and abs(cols.mean() - 15.5) < 3
 
 
+def test_paint_running_over_boxtextureds_tiles_leaves_residue_on_several_and_the_balance_holds(shared_meshes, tmp_path):
+    """BoxTextured's six sides are tiles 1001..1006: paint poured over a top edge runs from the
+    top side down the others, crossing tile edges with its volume, and the balance holds."""
+    from flowtex.bake import bake
+
+    scene = Scene(fluids=[Fluid(name="paint", deposit_rate=2e-5, drying_time=1.2,
+                                source=Source(kind="sphere", center=(0.5, 0.5, 0.0), radius=0.45))],
+                  particle_count=800, fps=12.0, frames=16, resolution=64, maps=("stain",))
+    result = bake(shared_meshes / "BoxTextured.glb", scene, out_dir=tmp_path, device="cpu")
+    balance = result.report["errors"]["volume_balance"]
+    assert balance["moving_m3"] == 0.0 and balance["relative_error"] < 1e-12
+    stained = [tile for tile in result.report["mesh"]["udim_tiles"]
+               if np.asarray(Image.open(tmp_path / f"stain.0016.{tile}.png"))[..., 3].any()]
+    assert len(stained) >= 3, stained
+
+
 class _NoBaker:
     def dye_conservation(self):
         return {}
