@@ -92,8 +92,8 @@ class Material:
             (1, 1, 1, 1) when the file states none. It multiplies ``base_texture``.
         base_texture: The asset's colour texture (glTF baseColorTexture, MTL map_Kd) in mode RGB,
             or RGBA where it has transparency; a UDIM set of them, {tile: image}, where one was
-            named ``name.<UDIM>.png`` (an MTL's map_Kd, or :func:`with_base_texture`); None when the material has no
-            texture.
+            named ``name.<UDIM>.png`` (an MTL's map_Kd, or :func:`with_base_texture`); None when
+            the material has no texture.
     """
 
     name: str

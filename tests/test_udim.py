@@ -1,6 +1,7 @@
 """UDIM tiles: UVs on several unit squares bake one image per map, tile and frame."""
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -272,7 +273,9 @@ def test_a_udim_base_texture_set_of_no_files_is_refused(tmp_path):
     from flowtex.mesh_io import with_base_texture
 
     mesh = load_mesh(write_tiled_plane(tmp_path / "tiles.obj"))
-    message = rf"^{tmp_path}/colour.<UDIM>.png: no UDIM tiles of that name \(colour.1001.png, ...\); check the name and folder$"
+    # one line, the same whoever names the set
+    message = "^" + re.escape(f"{tmp_path / 'colour.<UDIM>.png'}: no UDIM tiles of that name (colour.1001.png, ...); "
+                              "check the name and folder") + "$"
     with pytest.raises(FlowtexError, match=message):
         with_base_texture(mesh, tmp_path / "colour.<UDIM>.png")
     with pytest.raises(FlowtexError, match=message):
