@@ -1,6 +1,7 @@
 """UDIM tiles: UVs on several unit squares bake one image per map, tile and frame."""
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -202,13 +203,14 @@ def test_texels_of_all_tiles_add_up_to_the_surface_area(tmp_path):
     assert area.sum() / surface.host_face_area.sum() == pytest.approx(1.0, abs=0.03)
 
 
-def test_a_mask_on_udim_tiles_is_noted(tmp_path):
+def test_a_mask_or_absorbency_image_on_udim_tiles_is_noted(tmp_path):
     mask = tmp_path / "mask.png"
     Image.fromarray(np.full((8, 8), 255, np.uint8)).save(mask)
-    scene = dye_scene(frames=1, fluids=[Fluid(name="paint", source=Source(kind="mask", image=mask))])
+    scene = dye_scene(frames=1, fluids=[Fluid(name="paint", source=Source(kind="mask", image=mask))], absorbency=mask)
     said = []
     bake(write_tiled_plane(tmp_path / "tiles.obj"), scene, out_dir=tmp_path / "out", device="cpu", notes=said.append)
-    assert any("mask image spans the UV square of tile 1001 alone" in note for note in said)
+    assert any("a mask image spans the UV square of tile 1001 alone" in note for note in said)
+    assert any("the absorbency image spans the UV square of tile 1001 alone" in note for note in said)
 
 
 def test_uvs_at_one_point_beyond_tile_1001_are_no_tiles(tmp_path):
@@ -228,11 +230,21 @@ def write_tile_textures(folder: Path, tops_and_bottoms: dict) -> Path:
     return folder / "albedo.<UDIM>.png"
 
 
-def test_a_udim_base_texture_set_gives_each_tiles_composite_its_own_tiles_image(tmp_path):
+def name_in_mtl(obj: Path, texture: str) -> Path:
+    """``obj`` given an MTL beside it whose one material has ``map_Kd texture``."""
+    obj.with_suffix(".mtl").write_text(f"newmtl painted\nKd 1 1 1\nmap_Kd {texture}\n")
+    obj.write_text(f"mtllib {obj.with_suffix('.mtl').name}\nusemtl painted\n" + obj.read_text())
+    return obj
+
+
+@pytest.mark.parametrize("named_in", ["scene", "mtl"])
+def test_a_udim_base_texture_set_gives_each_tiles_composite_its_own_tiles_image(tmp_path, named_in):
     # tile 1011, where the paint starts, is not in the set: its faces keep the white material
     halves = {1001: ((200, 30, 30), (30, 200, 30)), 1002: ((30, 30, 200), (220, 220, 40))}
     base = write_tile_textures(tmp_path, halves)
     mesh = write_tiled_plane(tmp_path / "tiles.obj")
+    if named_in == "mtl":
+        mesh, base = name_in_mtl(mesh, base.name), None
     bake(mesh, dye_scene(frames=1, maps=("composite",), base_texture=base), out_dir=tmp_path / "out", device="cpu")
     for tile, (top, bottom) in halves.items():
         composite = np.asarray(Image.open(tmp_path / "out" / f"composite.0001.{tile}.png")).astype(int)
@@ -261,5 +273,10 @@ def test_a_udim_base_texture_set_of_no_files_is_refused(tmp_path):
     from flowtex.mesh_io import with_base_texture
 
     mesh = load_mesh(write_tiled_plane(tmp_path / "tiles.obj"))
-    with pytest.raises(FlowtexError, match=r"no UDIM tiles of that name \(colour.1001.png, ...\)"):
+    # one line, the same whoever names the set
+    message = "^" + re.escape(f"{tmp_path / 'colour.<UDIM>.png'}: no UDIM tiles of that name (colour.1001.png, ...); "
+                              "check the name and folder") + "$"
+    with pytest.raises(FlowtexError, match=message):
         with_base_texture(mesh, tmp_path / "colour.<UDIM>.png")
+    with pytest.raises(FlowtexError, match=message):
+        load_mesh(name_in_mtl(write_tiled_plane(tmp_path / "named.obj"), "colour.<UDIM>.png"))
