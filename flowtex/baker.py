@@ -844,9 +844,9 @@ class Baker:
         self.texel_area = texel_surface_area(texel_map, mesh.face_uvs, surface.host_face_area)[covered]
         self.dye_at_start: np.ndarray | None = None
         # (imported here: the film's stain kernel reads this module's colour encoding)
-        from flowtex.film import Film, FilmMaps
+        from flowtex.film import FilmMaps
 
-        if Film.uses_film(scene):
+        if scene.uses_film():
             self.film = FilmMaps(particles, scene, covered, self.texel_area * particles.meters_per_simulation_unit**2)
             self.residue_thickness = self.film.residue_thickness
 

@@ -150,15 +150,22 @@ FIELD_CHANNELS = 30
 fields, the artificial viscosity's tensor and vector, the four viscosity fields with their
 vector components, and the map from field texels to faces."""
 
+FILM_TEXEL_BYTES = 8 * 5
+"""A film scene's residue per texel of every tile: ``State.texel_film``'s five float64 columns
+(flowtex.film.FILM_COLUMNS), on the device, and once more on the host in each checkpoint."""
+FILM_MAPS_BYTES = 4 + 8 + 4 * 5
+"""The baker's view of the film per covered texel (flowtex.film.FilmMaps): the texel's index and
+area, and five float32/int32 maps."""
+
 DEVICE_BUFFERS = ("particle_state", "solver_scratch", "texel_map", "texel_map_build", "baker_texels",
-                  "cell_sort", "frame_images", "field_maps", "surface")
+                  "cell_sort", "frame_images", "field_maps", "surface", "film_texels")
 """The buffers on the compute device; the rest are on the host (the same memory on the CPU)."""
 
 CAUSES = {
     "particle_state": "particles", "solver_scratch": "particles", "particle_host": "particles",
     "seeding": "particles", "texel_map": "texels", "texel_map_build": "texels", "baker_texels": "texels",
     "baker_host": "texels", "cell_sort": "texels", "frame_images": "texels", "images": "texels",
-    "field_maps": "field", "surface": "mesh",
+    "field_maps": "field", "surface": "mesh", "film_texels": "texels", "film_host": "texels",
 }
 """Which input sets each buffer's size."""
 
@@ -191,7 +198,8 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
     Returns:
         Bytes per buffer group: ``particle_state``, ``solver_scratch``, ``particle_host``,
         ``texel_map``, ``baker_texels``, ``baker_host``, ``frame_images``, ``images``, ``field_maps``,
-        ``surface``, and one of ``seeding``, ``texel_map_build``, ``cell_sort``.
+        ``surface``, with a film ``film_texels`` and ``film_host``, and one of ``seeding``,
+        ``texel_map_build``, ``cell_sort``.
         ``DEVICE_BUFFERS`` names those on the compute device; the rest are on the host.
     """
     particles = int(scene.particle_count)
@@ -230,6 +238,9 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
         "field_maps": field_resolution(scene, covered_fraction) ** 2 * FIELD_CHANNELS * 4 if scene.solver == "field" else 0,
         "surface": int(face_count) * FACE_BYTES,
     }
+    if scene.uses_film():
+        lasting["film_texels"] = texels * FILM_TEXEL_BYTES + covered * FILM_MAPS_BYTES
+        lasting["film_host"] = texels * FILM_TEXEL_BYTES
     scratch = {
         "seeding": min(SEED_CANDIDATES_PER_PARTICLE * particles, SEED_CANDIDATE_LIMIT) * SEED_CANDIDATE_BYTES,
         "texel_map_build": texels * TEXEL_MAP_BUILD_BYTES,

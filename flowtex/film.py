@@ -320,13 +320,9 @@ class Film:
         self.arrays = data
 
     @staticmethod
-    def uses_film(scene: Scene) -> bool:
-        return scene.absorbency is not None or any(f.deposit_rate or f.drying_time for f in scene.fluids)
-
-    @staticmethod
     def build(surface: Surface, particles: ParticleModel, scene: Scene) -> Film | None:
         """The pass, or None when no fluid deposits or dries and nothing soaks in."""
-        return Film(surface, particles, scene) if Film.uses_film(scene) else None
+        return Film(surface, particles, scene) if scene.uses_film() else None
 
     def attach(self, state: State) -> None:
         """Gives ``state`` the parcels' volumes, the texels' accumulators, the clock and (where

@@ -328,6 +328,10 @@ class Scene:
         """The image format of map ``name``: its own in ``map_formats``, else ``format``."""
         return self.map_formats.get(name, self.format)
 
+    def uses_film(self) -> bool:
+        """Whether the film pass runs (flowtex.film): a fluid deposits or dries, or the surface soaks in."""
+        return self.absorbency is not None or any(f.deposit_rate or f.drying_time for f in self.fluids)
+
     def validate(self) -> None:
         """Checks every value against its declaration.
 

@@ -105,3 +105,27 @@ def test_auto_field_resolution_estimate_grows_for_a_viscous_scene_as_the_solver_
     inviscid = budget.field_resolution(Scene(solver="field", particle_count=3000), 0.5)
     viscous = budget.field_resolution(Scene(solver="field", particle_count=3000, fluids=[Fluid(viscosity=0.001)]), 0.5)
     assert viscous / inviscid == pytest.approx(AUTO_VISCOUS_KERNEL_TEXELS / AUTO_KERNEL_TEXELS, rel=0.01)
+
+
+def test_film_allocates_what_the_budget_counts_on_every_tile(tmp_path):
+    # a plane on tiles 1001 and 1002: the film keeps a grid a tile, and the baker's view of it a
+    # covered texel
+    from flowtex.baker import Baker
+    from flowtex.mesh_io import load_mesh
+    from flowtex.simulation import Simulation
+    from flowtex.texels import build_bake_texel_map
+    from test_udim import write_tiled_plane
+
+    mesh = load_mesh(write_tiled_plane(tmp_path / "tiles.obj", offsets=[(0, 0), (1, 0)]))
+    scene = Scene(resolution=32, particle_count=200, fluids=[Fluid(deposit_rate=1e-4)])
+    surface = Surface.from_mesh(mesh, device="cpu")
+    particles, state = seed_particles(surface, scene)
+    simulation = Simulation(surface, particles, state, scene)
+    baker = Baker(surface, particles, build_bake_texel_map(mesh, scene.resolution, device="cpu"), scene, mesh)
+    estimate = budget.estimate_bake_memory(scene, len(mesh.faces), covered_fraction=baker.texel_count / (2 * 32**2),
+                                           tiles=2)
+    film_bytes = _array_bytes(simulation.state.texel_film)
+    assert film_bytes == 2 * 32**2 * budget.FILM_TEXEL_BYTES == estimate["film_host"]
+    # beside each fluid's parcel volume, a float64
+    assert film_bytes + _array_bytes(baker.film) - 8 * len(scene.fluids) == estimate["film_texels"]
+    assert "film_texels" not in budget.estimate_bake_memory(Scene(resolution=32), len(mesh.faces))
