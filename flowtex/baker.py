@@ -55,6 +55,11 @@ from flowtex.uv import uv_metrics
 
 # The texel cells are coarsened beyond this many (64 MiB of cell starts).
 MAX_TEXEL_CELLS = 1 << 24
+# The trail samples the fluid fraction at instants between two frames at most this many smoothing
+# lengths apart along the longest path (a kernel's peak then drops at most (1 - 1/64)^3, 5%,
+# between two instants), and at no more instants than the cap, whatever the fluid's speed.
+TRAIL_INSTANT_SPACING = 0.25
+TRAIL_INSTANTS_MAX = 16
 # Coverage is the SPH estimate of the fluid fraction (1 inside the fluid, 0 outside); alpha
 # rises smoothly between these fractions, so a lone particle leaves a faint mark and a film a
 # solid one with a soft edge about one smoothing length wide.
@@ -109,28 +114,6 @@ def distance_to_segment(x: wp.vec3, a: wp.vec3, b: wp.vec3):
 
 
 @wp.func
-def owns_trail_point(x: wp.vec3, start: wp.vec3, end: wp.vec3, heading: wp.vec3):
-    """Whether the piece of path from ``start`` to ``end`` (this frame's) lays its trail at ``x``,
-    given ``heading``, the unit direction of the piece before it (zero if none).
-
-    The pieces of a path tile its swept band once each, so a texel the path passes once is
-    marked once: the stain's colour blend is not applied twice where two frames' pieces meet
-    (which left a bead a frame along every trail). A piece owns its slab, the points whose
-    projection falls in [start, end), and at a turn the wedge beyond the last piece's slab
-    behind its own start, which neither slab reaches. A piece of no length (a particle at rest,
-    or the first frame) owns its whole disc. The caller has checked the distance to the piece.
-    """
-    piece = end - start
-    length_sq = wp.dot(piece, piece)
-    if length_sq <= 0.0:
-        return True
-    along = wp.dot(x - start, piece)
-    if along >= 0.0:
-        return along < length_sq
-    return wp.dot(x - start, heading) >= 0.0
-
-
-@wp.func
 def cell_of(x: wp.vec3, origin: wp.vec3, inv_cell: float, dims: wp.vec3i):
     c = (x - origin) * inv_cell
     return wp.vec3i(wp.clamp(int(wp.floor(c[0])), 0, dims[0] - 1), wp.clamp(int(wp.floor(c[1])), 0, dims[1] - 1),
@@ -156,7 +139,6 @@ def splat_particles_to_texels(
     particle_x: wp.array(dtype=wp.vec3),
     previous_x: wp.array(dtype=wp.vec3),
     particle_v: wp.array(dtype=wp.vec3),
-    previous_heading: wp.array(dtype=wp.vec3),
     particle_airborne: wp.array(dtype=wp.int32),
     previous_airborne: wp.array(dtype=wp.int32),
     with_airborne: int,
@@ -183,13 +165,20 @@ def splat_particles_to_texels(
     texel_trail: wp.array(dtype=float),
     texel_trail_fluid: wp.array2d(dtype=float),
     texel_slope: wp.array(dtype=wp.vec3),
+    trail_start: wp.array(dtype=wp.vec3),
+    trail_end: wp.array(dtype=wp.vec3),
+    trail_volume: wp.array(dtype=float),
+    trail_length_max: wp.array(dtype=float),
 ):
     """Fluid fraction :math:`\\phi(x_t) = \\sum_j (m_j / \\rho_{0,j}) W_{poly6}(|x_t - x_j|)` at each
     texel's point x_t, split by fluid when ``per_fluid``, with the fraction-weighted velocity
-    when ``with_velocity``; with ``with_trail`` also the same sum over the distance from x_t to
-    each particle's path since the last frame, so stains and wetness have no gaps where a
-    particle moved more than h in a frame, each texel taken from the one piece of the path that
-    owns it (:func:`owns_trail_point`), so they have no beads where the pieces meet either; with
+    when ``with_velocity``; with ``with_trail`` what the frame's trail starts from (see
+    :meth:`Baker.gather`): the largest single particle's kernel at the distance from x_t to its
+    path since the last frame (``texel_trail``), so that a particle which ran more than h in a
+    frame leaves no gap, and with several fluids the same per fluid (``texel_trail_fluid``,
+    the dye's shares where no instant of the frame covers the texel); and each particle's piece
+    of path, its volume (0 where it marks nothing) and the longest piece, for the fraction at
+    instants between the frames (:func:`splat_trail_instant`); with
     ``with_slope`` the gradient of the film's thickness,
     :math:`\\nabla t(x_t) = \\sum_j (m_j / \\rho_{0,j}) d_j \\nabla W_{poly6}`, with the film depth
     d_j in simulation units (``fluid_film``), so the gradient is a slope [m/m].
@@ -213,6 +202,8 @@ def splat_particles_to_texels(
         was_in_flight = previous_airborne[p]
     if in_flight != 0:
         if was_in_flight != 0 or with_trail == 0:
+            if with_trail:
+                trail_volume[p] = 0.0
             return
         x = point_on_face(points, faces[particle_face[p]], particle_bary[p])
     n = face_normal[particle_face[p]]
@@ -222,11 +213,13 @@ def splat_particles_to_texels(
         volume = volume * float(particle_volume[p] / fluid_parcel_volume[fluid])
     v = particle_v[p]
     start = x
-    heading = wp.vec3(0.0)
     if with_trail:
-        heading = previous_heading[p]
         if was_in_flight == 0:
             start = previous_x[p]
+        trail_start[p] = start
+        trail_end[p] = x
+        trail_volume[p] = volume
+        wp.atomic_max(trail_length_max, 0, wp.length(x - start))
     lo = cell_of(wp.min(x, start) - wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
     hi = cell_of(wp.max(x, start) + wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
     for i in range(lo[0], hi[0] + 1):
@@ -253,51 +246,97 @@ def splat_particles_to_texels(
                     if with_slope:
                         slope = grad_w_poly6(texel - x, r, radius, poly6)
                         wp.atomic_add(texel_slope, t, (volume * fluid_film[fluid]) * slope)
-                if with_trail and owns_trail_point(texel, start, x, heading):
-                    w_path = volume * w_poly6(r_path, radius, poly6)
+                if with_trail:
+                    w_pass = volume * w_poly6(r_path, radius, poly6)
+                    wp.atomic_max(texel_trail, t, w_pass)
                     if per_fluid:
-                        wp.atomic_add(texel_trail_fluid, t, fluid, w_path)
+                        wp.atomic_max(texel_trail_fluid, t, fluid, w_pass)
+
+
+@wp.kernel
+def splat_trail_instant(
+    cells: TexelCellsArrays,
+    trail_start: wp.array(dtype=wp.vec3),
+    trail_end: wp.array(dtype=wp.vec3),
+    trail_volume: wp.array(dtype=float),
+    particle_face: wp.array(dtype=wp.int32),
+    particle_fluid: wp.array(dtype=wp.int32),
+    face_normal: wp.array(dtype=wp.vec3),
+    share: float,
+    radius: float,
+    poly6: float,
+    per_fluid: int,
+    texel_instant: wp.array(dtype=float),
+    texel_instant_fluid: wp.array2d(dtype=float),
+):
+    """The fluid fraction :math:`\\phi(x_t, \\tau) = \\sum_j (m_j / \\rho_{0,j}) W_{poly6}(|x_t - p_j(\\tau)|)`
+    at the instant ``share`` of the way from the last frame to this one, each particle on the
+    straight line between where it was and where it is, p_j = start + share (end - start); per
+    fluid when ``per_fluid``."""
+    p = wp.tid()
+    volume = trail_volume[p]
+    if volume <= 0.0:
+        return
+    x = trail_start[p] + share * (trail_end[p] - trail_start[p])
+    n = face_normal[particle_face[p]]
+    lo = cell_of(x - wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
+    hi = cell_of(x + wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
+    for i in range(lo[0], hi[0] + 1):
+        for j in range(lo[1], hi[1] + 1):
+            row = (i * cells.dims[1] + j) * cells.dims[2]
+            for t in range(cells.cell_start[row + lo[2]], cells.cell_start[row + hi[2] + 1]):
+                r = wp.length(cells.texel_x[t] - x)
+                if r < radius and wp.dot(n, cells.texel_normal[t]) >= FACING_COS:
+                    w = volume * w_poly6(r, radius, poly6)
+                    if per_fluid:
+                        wp.atomic_add(texel_instant_fluid, t, particle_fluid[p], w)
                     else:
-                        wp.atomic_add(texel_trail, t, w_path)
+                        wp.atomic_add(texel_instant, t, w)
+
+
+@wp.kernel
+def raise_trail(
+    texel_instant: wp.array(dtype=float),
+    texel_instant_fluid: wp.array2d(dtype=float),
+    per_fluid: int,
+    texel_trail: wp.array(dtype=float),
+    texel_trail_fluid: wp.array2d(dtype=float),
+):
+    """The trail takes the larger of itself and the fluid fraction at the next instant; with
+    several fluids, where that instant covers the texel, the dye's shares become the instant's
+    (the instants come in time order: the dye a texel shows is the last that covered it)."""
+    t = wp.tid()
+    fraction = float(0.0)
+    if per_fluid:
+        for f in range(texel_instant_fluid.shape[1]):
+            fraction += texel_instant_fluid[t, f]
+    else:
+        fraction = texel_instant[t]
+    texel_trail[t] = wp.max(texel_trail[t], fraction)
+    if per_fluid and fraction > COVERAGE_START:
+        for f in range(texel_instant_fluid.shape[1]):
+            texel_trail_fluid[t, f] = texel_instant_fluid[t, f]
 
 
 @wp.kernel
 def advance_trail_starts(particle_x: wp.array(dtype=wp.vec3), particle_airborne: wp.array(dtype=wp.int32),
                          with_airborne: int, previous_x: wp.array(dtype=wp.vec3),
-                         previous_heading: wp.array(dtype=wp.vec3), previous_airborne: wp.array(dtype=wp.int32)):
-    """The next frame's trail starts where each particle is now, heading the way its last piece
-    of path went (kept through a frame at rest; none after a flight)."""
+                         previous_airborne: wp.array(dtype=wp.int32)):
+    """The next frame's trail starts where each particle is now."""
     p = wp.tid()
-    piece = particle_x[p] - previous_x[p]
     if with_airborne:
         previous_airborne[p] = particle_airborne[p]
-        if particle_airborne[p] != 0:
-            piece = wp.vec3(0.0)
-            previous_heading[p] = wp.vec3(0.0)
-    if wp.length(piece) > 0.0:
-        previous_heading[p] = wp.normalize(piece)
     previous_x[p] = particle_x[p]
 
 
 @wp.kernel
-def sum_fluid_shares(
-    texel_fluid_fraction: wp.array2d(dtype=float),
-    texel_trail_fluid: wp.array2d(dtype=float),
-    with_trail: int,
-    texel_fraction: wp.array(dtype=float),
-    texel_trail: wp.array(dtype=float),
-):
-    """Each texel's fluid fraction (and trail) over all fluids, from the per-fluid sums."""
+def sum_fluid_shares(texel_fluid_fraction: wp.array2d(dtype=float), texel_fraction: wp.array(dtype=float)):
+    """Each texel's fluid fraction over all fluids, from the per-fluid sums."""
     t = wp.tid()
     fraction = float(0.0)
-    trail = float(0.0)
     for f in range(texel_fluid_fraction.shape[1]):
         fraction += texel_fluid_fraction[t, f]
-        if with_trail:
-            trail += texel_trail_fluid[t, f]
     texel_fraction[t] = fraction
-    if with_trail:
-        texel_trail[t] = trail
 
 
 @dataclass(frozen=True, eq=False)
@@ -425,21 +464,33 @@ def accumulate_stain(
     fluid_color: wp.array(dtype=wp.vec3),
     per_fluid: int,
     stain: wp.array(dtype=wp.vec4),
+    stain_passage: wp.array(dtype=wp.vec4),
 ):
-    """Stain, linear RGB and alpha: where the fluid's path covers a texel with alpha a, its colour
-    moves towards the passing dye, rgb <- rgb (1 - a) + dye a, and alpha keeps its maximum. The
-    first dye a texel gets is its colour (there is no colour under it to blend with, and a blend
-    with the zero it starts at would darken faint marks towards black)."""
+    """Stain, linear RGB and alpha: fluid passing over a texel lays its dye over the colour the
+    texel had before it came, as far as it covers it, rgb = under (1 - a) + dye a, with a the
+    largest coverage of the trail over the frames it has passed without a break (a passage:
+    fluid that takes two frames to pass lays its dye once, not once a frame, which left a bead at
+    every frame's junction along a trail), and dye the latest one passing; alpha keeps its
+    maximum. ``stain_passage`` holds, while fluid passes, the colour under it and a (alpha 0
+    between passages). The first dye a texel gets is its colour (there is no colour under it to
+    blend with, and a blend with the zero it starts at would darken faint marks towards black)."""
     t = wp.tid()
     trail = texel_trail[t]
+    passage = stain_passage[t]
     if trail > COVERAGE_START:
-        blend = coverage(trail)
         dye = mixed_dye(texel_trail_fluid, t, fluid_color, per_fluid)
         old = stain[t]
-        rgb = dye
-        if old[3] > 0.0:
-            rgb = wp.vec3(old[0], old[1], old[2]) * (1.0 - blend) + dye * blend
-        stain[t] = wp.vec4(rgb[0], rgb[1], rgb[2], wp.max(old[3], blend))
+        under = dye
+        if passage[3] > 0.0:
+            under = wp.vec3(passage[0], passage[1], passage[2])
+        elif old[3] > 0.0:
+            under = wp.vec3(old[0], old[1], old[2])
+        reach = wp.max(passage[3], coverage(trail))
+        rgb = under * (1.0 - reach) + dye * reach
+        stain[t] = wp.vec4(rgb[0], rgb[1], rgb[2], wp.max(old[3], reach))
+        stain_passage[t] = wp.vec4(under[0], under[1], under[2], reach)
+    else:
+        stain_passage[t] = wp.vec4(0.0)
 
 
 @wp.kernel(module=COMPOSE_MODULE)
@@ -803,10 +854,16 @@ class Baker:
         self.texel_velocity = per_texel(self.with_velocity, wp.vec3)
         self.texel_trail = per_texel(self.with_trail, wp.float32)
         self.texel_trail_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)
+        self.texel_instant = per_texel(self.with_trail and not self.per_fluid, wp.float32)
+        self.texel_instant_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)
         self.texel_slope = per_texel(self.with_slope, wp.vec3)
         # where each particle was at the last bake; the first bake sees no motion
         self.previous_x = wp.zeros(particles.particle_count if self.with_trail else 1, dtype=wp.vec3, device=device)
-        self.previous_heading = wp.zeros_like(self.previous_x)
+        # each particle's piece of path this frame, and its volume (0: it marks nothing), see gather
+        self.trail_start = wp.zeros_like(self.previous_x)
+        self.trail_end = wp.zeros_like(self.previous_x)
+        self.trail_volume = wp.zeros(len(self.previous_x), dtype=wp.float32, device=device)
+        self.trail_length_max = wp.zeros(1, dtype=wp.float32, device=device)
         # each particle's phase at the last bake, where the scene drips (see gather)
         self.previous_airborne: wp.array | None = None
         self._first_bake = True
@@ -818,6 +875,7 @@ class Baker:
         self.texel_dye8 = wp.full(self.texel_count if "color" in self.maps and self.per_fluid else 1,
                                   value=self.clear, dtype=wp.uint32, device=device)
         self.stain = per_texel(True, wp.vec4) if "stain" in self.maps else None
+        self.stain_passage = per_texel(True, wp.vec4) if "stain" in self.maps else None
         self.wetness = per_texel(True, wp.float32) if {"wetness", "roughness"} & set(self.maps) else None
 
         # static inputs of single maps
@@ -857,11 +915,10 @@ class Baker:
         self.passes = ["gather"] + [m for m in self.maps if m != "color"]
 
     def checkpoint(self) -> dict[str, np.ndarray]:
-        """What the next frames' maps depend on (stain, wetness, the dye under the colour map,
-        the particles' last positions and headings, the first frame's dye), as host arrays."""
-        arrays = {"previous_x": self.previous_x.numpy(), "previous_heading": self.previous_heading.numpy(),
-                  "first_bake": np.array(self._first_bake)}
-        for name in ("texel_dye8", "stain", "wetness", "previous_airborne"):
+        """What the next frames' maps depend on (stain and the passage under way, wetness, the dye
+        under the colour map, the particles' last positions, the first frame's dye), as host arrays."""
+        arrays = {"previous_x": self.previous_x.numpy(), "first_bake": np.array(self._first_bake)}
+        for name in ("texel_dye8", "stain", "stain_passage", "wetness", "previous_airborne"):
             if getattr(self, name) is not None:
                 arrays[name] = getattr(self, name).numpy()
         if self.dye_at_start is not None:
@@ -870,24 +927,33 @@ class Baker:
 
     def restore(self, arrays: dict[str, np.ndarray]) -> None:
         self.previous_x.assign(arrays["previous_x"])
-        self.previous_heading.assign(arrays["previous_heading"])
         if "previous_airborne" in arrays:
             self.previous_airborne = wp.array(arrays["previous_airborne"], dtype=wp.int32, device=self.device)
         self._first_bake = bool(arrays["first_bake"])
-        for name in ("texel_dye8", "stain", "wetness"):
+        for name in ("texel_dye8", "stain", "stain_passage", "wetness"):
             if getattr(self, name) is not None:
                 getattr(self, name).assign(arrays[name])
         if "dye_at_start" in arrays:
             self.dye_at_start = arrays["dye_at_start"].copy()
 
     def gather(self, state: State) -> None:
-        """Sums the particles of ``state`` at every covered texel (on the device)."""
+        """Sums the particles of ``state`` at every covered texel (on the device).
+
+        The trail is the fluid fraction a texel saw since the last frame, phi_max = the largest
+        phi(x_t, tau) over the frame's time: the fraction sampled at instants between the
+        frames (each particle moved along the straight line between where it was and where it
+        is, the instants at most TRAIL_INSTANT_SPACING h apart on the longest path) and the
+        largest single particle's kernel at its closest pass, exact for a lone particle, which
+        instants would catch a little off its peak. A sum of each particle's own closest pass
+        instead counts every particle that passed in the frame, about phi (1 + run / h), in
+        steps at the ends of each particle's run, which the stain showed as chevrons a frame's
+        run apart wherever a sheet of fluid ran."""
         if self.film is not None and state.texel_film is None:
             raise FlowtexError("baker: the scene leaves a film but the state has none; build the state's "
                                "Simulation first (it attaches the film's arrays)")
         device = self.device
         for accumulator in (self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity, self.texel_trail,
-                            self.texel_trail_fluid, self.texel_slope):
+                            self.texel_trail_fluid, self.texel_slope, self.trail_length_max):
             accumulator.zero_()
         if self.with_trail and self._first_bake:
             self.previous_x.assign(state.particle_x)
@@ -900,25 +966,46 @@ class Baker:
         wp.launch(
             splat_particles_to_texels,
             dim=self.particles.particle_count,
-            inputs=[self.cells.arrays, state.particle_x, self.previous_x, state.particle_v, self.previous_heading,
+            inputs=[self.cells.arrays, state.particle_x, self.previous_x, state.particle_v,
                     airborne, previous_airborne, int(with_airborne), state.particle_face, state.particle_bary,
                     self.particles.particle_fluid, self.surface.points, self.surface.faces, self.surface.face_normal,
                     self.fluid_volume, self.fluid_film, *self._volume_inputs(state), self.radius, self._poly6, int(self.per_fluid),
                     int(self.with_velocity), int(self.with_trail), int(self.with_slope)],
             outputs=[self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity, self.texel_trail,
-                     self.texel_trail_fluid, self.texel_slope],
+                     self.texel_trail_fluid, self.texel_slope, self.trail_start, self.trail_end, self.trail_volume,
+                     self.trail_length_max],
             device=device,
         )
         if self.film is not None:
             self.film.gather(state)
         if self.per_fluid:
-            wp.launch(sum_fluid_shares, dim=self.texel_count,
-                      inputs=[self.texel_fluid_fraction, self.texel_trail_fluid, int(self.with_trail)],
-                      outputs=[self.texel_fraction, self.texel_trail], device=device)
+            wp.launch(sum_fluid_shares, dim=self.texel_count, inputs=[self.texel_fluid_fraction],
+                      outputs=[self.texel_fraction], device=device)
         if self.with_trail:
+            self._sweep_trail(state)
             wp.launch(advance_trail_starts, dim=self.particles.particle_count,
                       inputs=[state.particle_x, airborne, int(with_airborne)],
-                      outputs=[self.previous_x, self.previous_heading, previous_airborne], device=device)
+                      outputs=[self.previous_x, previous_airborne], device=device)
+
+    def _sweep_trail(self, state: State) -> None:
+        """Raises the trail (the closest passes, from the splat) to the fluid fraction at the
+        instants between the last frame and this one and at this frame, in time order (see
+        :meth:`gather`)."""
+        device, per_fluid = self.device, int(self.per_fluid)
+        longest = float(self.trail_length_max.numpy()[0])
+        instants = min(TRAIL_INSTANTS_MAX, math.ceil(longest / (TRAIL_INSTANT_SPACING * self.radius)))
+        for k in range(1, instants):
+            self.texel_instant.zero_()
+            self.texel_instant_fluid.zero_()
+            wp.launch(splat_trail_instant, dim=self.particles.particle_count,
+                      inputs=[self.cells.arrays, self.trail_start, self.trail_end, self.trail_volume,
+                              state.particle_face, self.particles.particle_fluid, self.surface.face_normal,
+                              k / instants, self.radius, self._poly6, per_fluid],
+                      outputs=[self.texel_instant, self.texel_instant_fluid], device=device)
+            wp.launch(raise_trail, dim=self.texel_count, inputs=[self.texel_instant, self.texel_instant_fluid, per_fluid],
+                      outputs=[self.texel_trail, self.texel_trail_fluid], device=device)
+        wp.launch(raise_trail, dim=self.texel_count, inputs=[self.texel_fraction, self.texel_fluid_fraction, per_fluid],
+                  outputs=[self.texel_trail, self.texel_trail_fluid], device=device)
 
     def _volume_inputs(self, state: State) -> list:
         """The splat's particle volumes (the film pass's), or stand-ins without one."""
@@ -972,7 +1059,7 @@ class Baker:
         if self.stain is not None:
             wp.launch(accumulate_stain, dim=self.texel_count,
                       inputs=[self.texel_trail, self.texel_trail_fluid, self.fluid_color, int(self.per_fluid)],
-                      outputs=[self.stain], device=self.device)
+                      outputs=[self.stain, self.stain_passage], device=self.device)
         if self.wetness is not None:
             if self.film is not None:
                 self.film.dry_residue(self.wetness)
