@@ -55,11 +55,13 @@ from flowtex.uv import uv_metrics
 
 # The texel cells are coarsened beyond this many (64 MiB of cell starts).
 MAX_TEXEL_CELLS = 1 << 24
-# The trail samples the fluid fraction at instants between two frames at most this many smoothing
-# lengths apart along the longest path (a kernel's peak then drops at most (1 - 1/64)^3, 5%,
-# between two instants), and at no more instants than the cap, whatever the fluid's speed.
-TRAIL_INSTANT_SPACING = 0.25
-TRAIL_INSTANTS_MAX = 16
+# The trail sweeps the time between two frames in slices in which the longest path runs at most
+# this many smoothing lengths d: a sheet's fraction then reads phi (1 + (32/35)(4/pi) d) = 1.29 phi
+# at most over an instant's (each particle's kernel drawn along d of path; the coverage is full
+# from 0.6 anyway), and a lone particle's exactly its kernel at its closest pass. No more slices
+# than the cap, whatever the fluid's speed.
+TRAIL_SLICE_LENGTH = 0.25
+TRAIL_SLICES_MAX = 16
 # Coverage is the SPH estimate of the fluid fraction (1 inside the fluid, 0 outside); alpha
 # rises smoothly between these fractions, so a lone particle leaves a faint mark and a film a
 # solid one with a soft edge about one smoothing length wide.
@@ -162,8 +164,6 @@ def splat_particles_to_texels(
     texel_fraction: wp.array(dtype=float),
     texel_fluid_fraction: wp.array2d(dtype=float),
     texel_velocity: wp.array(dtype=wp.vec3),
-    texel_trail: wp.array(dtype=float),
-    texel_trail_fluid: wp.array2d(dtype=float),
     texel_slope: wp.array(dtype=wp.vec3),
     trail_start: wp.array(dtype=wp.vec3),
     trail_end: wp.array(dtype=wp.vec3),
@@ -172,13 +172,9 @@ def splat_particles_to_texels(
 ):
     """Fluid fraction :math:`\\phi(x_t) = \\sum_j (m_j / \\rho_{0,j}) W_{poly6}(|x_t - x_j|)` at each
     texel's point x_t, split by fluid when ``per_fluid``, with the fraction-weighted velocity
-    when ``with_velocity``; with ``with_trail`` what the frame's trail starts from (see
-    :meth:`Baker.gather`): the largest single particle's kernel at the distance from x_t to its
-    path since the last frame (``texel_trail``), so that a particle which ran more than h in a
-    frame leaves no gap, and with several fluids the same per fluid (``texel_trail_fluid``,
-    the dye's shares where no instant of the frame covers the texel); and each particle's piece
-    of path, its volume (0 where it marks nothing) and the longest piece, for the fraction at
-    instants between the frames (:func:`splat_trail_instant`); with
+    when ``with_velocity``; with ``with_trail`` each particle's piece of path since the last
+    frame, its volume (0 where it marks nothing) and the longest piece, from which
+    :func:`splat_trail_slice` sweeps stains and wetness along the paths; with
     ``with_slope`` the gradient of the film's thickness,
     :math:`\\nabla t(x_t) = \\sum_j (m_j / \\rho_{0,j}) d_j \\nabla W_{poly6}`, with the film depth
     d_j in simulation units (``fluid_film``), so the gradient is a slope [m/m].
@@ -189,8 +185,8 @@ def splat_particles_to_texels(
     by the share of its volume it still carries.
 
     The sum runs from the particles' side: texel points never move, so they are sorted into a
-    dense grid of cells once, and each particle visits the cells of the box around its path
-    (tighter than a sphere around it) and adds itself to the texels within reach.
+    dense grid of cells once, and each particle visits the cells of the box around it (tighter
+    than a sphere around it) and adds itself to the texels within reach.
     """
     p = wp.tid()
     x = particle_x[p]
@@ -201,9 +197,9 @@ def splat_particles_to_texels(
         in_flight = particle_airborne[p]
         was_in_flight = previous_airborne[p]
     if in_flight != 0:
+        if with_trail:
+            trail_volume[p] = 0.0
         if was_in_flight != 0 or with_trail == 0:
-            if with_trail:
-                trail_volume[p] = 0.0
             return
         x = point_on_face(points, faces[particle_face[p]], particle_bary[p])
     n = face_normal[particle_face[p]]
@@ -212,49 +208,43 @@ def splat_particles_to_texels(
     if with_volume:
         volume = volume * float(particle_volume[p] / fluid_parcel_volume[fluid])
     v = particle_v[p]
-    start = x
     if with_trail:
+        start = x
         if was_in_flight == 0:
             start = previous_x[p]
         trail_start[p] = start
         trail_end[p] = x
         trail_volume[p] = volume
         wp.atomic_max(trail_length_max, 0, wp.length(x - start))
-    lo = cell_of(wp.min(x, start) - wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
-    hi = cell_of(wp.max(x, start) + wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
+    if in_flight != 0:
+        return
+    lo = cell_of(x - wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
+    hi = cell_of(x + wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
     for i in range(lo[0], hi[0] + 1):
         for j in range(lo[1], hi[1] + 1):
             # the cells k = lo..hi of one (i, j) column are consecutive, and so are their texels
             row = (i * cells.dims[1] + j) * cells.dims[2]
             for t in range(cells.cell_start[row + lo[2]], cells.cell_start[row + hi[2] + 1]):
                 texel = cells.texel_x[t]
-                # the path passes at least as close as its end: out of the path's reach is out of both
-                r_path = distance_to_segment(texel, start, x)
-                if r_path >= radius or wp.dot(n, cells.texel_normal[t]) < FACING_COS:
-                    continue
                 r = wp.length(texel - x)
+                if r >= radius or wp.dot(n, cells.texel_normal[t]) < FACING_COS:
+                    continue
                 # with several fluids only the per-fluid sums are added here; their totals
                 # follow in sum_fluid_shares, which saves two atomics per texel visited
-                if r < radius and in_flight == 0:
-                    w = volume * w_poly6(r, radius, poly6)
-                    if per_fluid:
-                        wp.atomic_add(texel_fluid_fraction, t, fluid, w)
-                    else:
-                        wp.atomic_add(texel_fraction, t, w)
-                    if with_velocity:
-                        wp.atomic_add(texel_velocity, t, w * v)
-                    if with_slope:
-                        slope = grad_w_poly6(texel - x, r, radius, poly6)
-                        wp.atomic_add(texel_slope, t, (volume * fluid_film[fluid]) * slope)
-                if with_trail:
-                    w_pass = volume * w_poly6(r_path, radius, poly6)
-                    wp.atomic_max(texel_trail, t, w_pass)
-                    if per_fluid:
-                        wp.atomic_max(texel_trail_fluid, t, fluid, w_pass)
+                w = volume * w_poly6(r, radius, poly6)
+                if per_fluid:
+                    wp.atomic_add(texel_fluid_fraction, t, fluid, w)
+                else:
+                    wp.atomic_add(texel_fraction, t, w)
+                if with_velocity:
+                    wp.atomic_add(texel_velocity, t, w * v)
+                if with_slope:
+                    slope = grad_w_poly6(texel - x, r, radius, poly6)
+                    wp.atomic_add(texel_slope, t, (volume * fluid_film[fluid]) * slope)
 
 
 @wp.kernel
-def splat_trail_instant(
+def splat_trail_slice(
     cells: TexelCellsArrays,
     trail_start: wp.array(dtype=wp.vec3),
     trail_end: wp.array(dtype=wp.vec3),
@@ -262,60 +252,42 @@ def splat_trail_instant(
     particle_face: wp.array(dtype=wp.int32),
     particle_fluid: wp.array(dtype=wp.int32),
     face_normal: wp.array(dtype=wp.vec3),
-    share: float,
+    slice_start: float,
+    slice_end: float,
     radius: float,
     poly6: float,
     per_fluid: int,
-    texel_instant: wp.array(dtype=float),
-    texel_instant_fluid: wp.array2d(dtype=float),
+    texel_slice: wp.array(dtype=float),
+    texel_slice_fluid: wp.array2d(dtype=float),
 ):
-    """The fluid fraction :math:`\\phi(x_t, \\tau) = \\sum_j (m_j / \\rho_{0,j}) W_{poly6}(|x_t - p_j(\\tau)|)`
-    at the instant ``share`` of the way from the last frame to this one, each particle on the
-    straight line between where it was and where it is, p_j = start + share (end - start); per
-    fluid when ``per_fluid``."""
+    """The fluid fraction a texel saw in one slice of the time from the last frame to this one,
+    from ``slice_start`` to ``slice_end`` of the way (each particle on the straight line
+    between where it was and where it is): :math:`\\sum_j (m_j / \\rho_{0,j}) W_{poly6}(d_j)`,
+    d_j the distance from x_t to the piece of path particle j ran in the slice; per fluid when
+    ``per_fluid``. For a lone particle the largest over the slices is its kernel at its closest
+    pass, exactly; where many particles pass, the slices (at most TRAIL_SLICE_LENGTH h of path)
+    keep the sum near the fraction at any one instant."""
     p = wp.tid()
     volume = trail_volume[p]
     if volume <= 0.0:
         return
-    x = trail_start[p] + share * (trail_end[p] - trail_start[p])
+    path = trail_end[p] - trail_start[p]
+    a = trail_start[p] + slice_start * path
+    b = trail_start[p] + slice_end * path
     n = face_normal[particle_face[p]]
-    lo = cell_of(x - wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
-    hi = cell_of(x + wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
+    lo = cell_of(wp.min(a, b) - wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
+    hi = cell_of(wp.max(a, b) + wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
     for i in range(lo[0], hi[0] + 1):
         for j in range(lo[1], hi[1] + 1):
             row = (i * cells.dims[1] + j) * cells.dims[2]
             for t in range(cells.cell_start[row + lo[2]], cells.cell_start[row + hi[2] + 1]):
-                r = wp.length(cells.texel_x[t] - x)
+                r = distance_to_segment(cells.texel_x[t], a, b)
                 if r < radius and wp.dot(n, cells.texel_normal[t]) >= FACING_COS:
                     w = volume * w_poly6(r, radius, poly6)
                     if per_fluid:
-                        wp.atomic_add(texel_instant_fluid, t, particle_fluid[p], w)
+                        wp.atomic_add(texel_slice_fluid, t, particle_fluid[p], w)
                     else:
-                        wp.atomic_add(texel_instant, t, w)
-
-
-@wp.kernel
-def raise_trail(
-    texel_instant: wp.array(dtype=float),
-    texel_instant_fluid: wp.array2d(dtype=float),
-    per_fluid: int,
-    texel_trail: wp.array(dtype=float),
-    texel_trail_fluid: wp.array2d(dtype=float),
-):
-    """The trail takes the larger of itself and the fluid fraction at the next instant; with
-    several fluids, where that instant covers the texel, the dye's shares become the instant's
-    (the instants come in time order: the dye a texel shows is the last that covered it)."""
-    t = wp.tid()
-    fraction = float(0.0)
-    if per_fluid:
-        for f in range(texel_instant_fluid.shape[1]):
-            fraction += texel_instant_fluid[t, f]
-    else:
-        fraction = texel_instant[t]
-    texel_trail[t] = wp.max(texel_trail[t], fraction)
-    if per_fluid and fraction > COVERAGE_START:
-        for f in range(texel_instant_fluid.shape[1]):
-            texel_trail_fluid[t, f] = texel_instant_fluid[t, f]
+                        wp.atomic_add(texel_slice, t, w)
 
 
 @wp.kernel
@@ -331,7 +303,8 @@ def advance_trail_starts(particle_x: wp.array(dtype=wp.vec3), particle_airborne:
 
 @wp.kernel
 def sum_fluid_shares(texel_fluid_fraction: wp.array2d(dtype=float), texel_fraction: wp.array(dtype=float)):
-    """Each texel's fluid fraction over all fluids, from the per-fluid sums."""
+    """Each texel's fluid fraction over all fluids (of a frame, or of a trail's slice), from the
+    per-fluid sums."""
     t = wp.tid()
     fraction = float(0.0)
     for f in range(texel_fluid_fraction.shape[1]):
@@ -457,40 +430,87 @@ def remember_dye(
         texel_dye8[t] = srgba8(srgb8_of_linear12, mixed_dye(texel_fluid_fraction, t, fluid_color, 1), wp.uint32(0))
 
 
-@wp.kernel(module=COMPOSE_MODULE)
-def accumulate_stain(
-    texel_trail: wp.array(dtype=float),
-    texel_trail_fluid: wp.array2d(dtype=float),
+@wp.func
+def lay_stain(
+    t: int,
+    fraction: float,
+    texel_slice_fluid: wp.array2d(dtype=float),
     fluid_color: wp.array(dtype=wp.vec3),
     per_fluid: int,
     stain: wp.array(dtype=wp.vec4),
-    stain_passage: wp.array(dtype=wp.vec4),
+    stain_passage: wp.array2d(dtype=float),
 ):
-    """Stain, linear RGB and alpha: fluid passing over a texel lays its dye over the colour the
-    texel had before it came, as far as it covers it, rgb = under (1 - a) + dye a, with a the
-    largest coverage of the trail over the frames it has passed without a break (a passage:
-    fluid that takes two frames to pass lays its dye once, not once a frame, which left a bead at
-    every frame's junction along a trail), and dye the latest one passing; alpha keeps its
-    maximum. ``stain_passage`` holds, while fluid passes, the colour under it and a (alpha 0
-    between passages). The first dye a texel gets is its colour (there is no colour under it to
-    blend with, and a blend with the zero it starts at would darken faint marks towards black)."""
-    t = wp.tid()
-    trail = texel_trail[t]
-    passage = stain_passage[t]
-    if trail > COVERAGE_START:
-        dye = mixed_dye(texel_trail_fluid, t, fluid_color, per_fluid)
+    """Stain of texel ``t``, linear RGB and alpha, after one slice of a trail
+    (:func:`splat_trail_slice`) in which it saw the fluid fraction ``fraction``: fluid passing over a texel lays its dye over the colour
+    the texel had, as far as it covers it, and alpha keeps its maximum. Each fluid f covers
+    a_f = a phi_f / phi of the texel (a the slice's coverage, phi_f / phi the fluid's share) and
+    lays only what it covers beyond the most it covered since the passage began, A_f
+    (``stain_passage``; a passage lasts while slices follow each other with the fraction above
+    the coverage's start): rgb <- rgb (1 - sum_f b_f) + sum_f b_f dye_f with the layer
+    b_f = (a_f - A_f) / (1 - A_f) where a_f > A_f (over a layer of the dye covering A_f, it makes
+    the dye cover a_f), then A_f <- a_f. Fluid that takes several slices or frames to pass a
+    texel lays its dye once, at its strongest, not once a frame (which left a bead at every
+    frame's junction along a trail), while another fluid coming over it lays its own. The first
+    dye a texel gets is its colour (there is no colour under it to blend with, and a blend with
+    the zero it starts at would darken faint marks towards black); one fluid's stain is its dye."""
+    if fraction > COVERAGE_START:
+        blend = coverage(fraction)
         old = stain[t]
-        under = dye
-        if passage[3] > 0.0:
-            under = wp.vec3(passage[0], passage[1], passage[2])
-        elif old[3] > 0.0:
-            under = wp.vec3(old[0], old[1], old[2])
-        reach = wp.max(passage[3], coverage(trail))
-        rgb = under * (1.0 - reach) + dye * reach
-        stain[t] = wp.vec4(rgb[0], rgb[1], rgb[2], wp.max(old[3], reach))
-        stain_passage[t] = wp.vec4(under[0], under[1], under[2], reach)
+        rgb = fluid_color[0]
+        if per_fluid:
+            laid = float(0.0)
+            paint = wp.vec3(0.0)
+            for f in range(fluid_color.shape[0]):
+                cover = blend * texel_slice_fluid[t, f] / fraction
+                reach = stain_passage[t, f]
+                if cover > reach:
+                    layer = (cover - reach) / (1.0 - reach)
+                    paint += layer * fluid_color[f]
+                    laid += layer
+                    stain_passage[t, f] = cover
+            if laid > 1.0:
+                paint = paint / laid
+                laid = 1.0
+            rgb = wp.vec3(old[0], old[1], old[2])
+            if old[3] <= 0.0 and laid > 0.0:
+                rgb = paint / laid
+            elif laid > 0.0:
+                rgb = rgb * (1.0 - laid) + paint
+        stain[t] = wp.vec4(rgb[0], rgb[1], rgb[2], wp.max(old[3], blend))
+    elif per_fluid:
+        for f in range(fluid_color.shape[0]):
+            stain_passage[t, f] = 0.0
+
+
+@wp.kernel(module=COMPOSE_MODULE)
+def take_trail_slice(
+    texel_slice: wp.array(dtype=float),
+    texel_slice_fluid: wp.array2d(dtype=float),
+    fluid_color: wp.array(dtype=wp.vec3),
+    per_fluid: int,
+    with_stain: int,
+    texel_trail: wp.array(dtype=float),
+    stain: wp.array(dtype=wp.vec4),
+    stain_passage: wp.array2d(dtype=float),
+):
+    """One slice of the trail taken in: the trail, the most fluid a texel saw since the last
+    frame, takes the slice's fraction (summed over the fluids with several) where it is more,
+    the stain is laid (:func:`lay_stain`), and the slice's sums are cleared for the next."""
+    t = wp.tid()
+    fraction = float(0.0)
+    if per_fluid:
+        for f in range(texel_slice_fluid.shape[1]):
+            fraction += texel_slice_fluid[t, f]
     else:
-        stain_passage[t] = wp.vec4(0.0)
+        fraction = texel_slice[t]
+    texel_trail[t] = wp.max(texel_trail[t], fraction)
+    if with_stain:
+        lay_stain(t, fraction, texel_slice_fluid, fluid_color, per_fluid, stain, stain_passage)
+    if per_fluid:
+        for f in range(texel_slice_fluid.shape[1]):
+            texel_slice_fluid[t, f] = 0.0
+    else:
+        texel_slice[t] = 0.0
 
 
 @wp.kernel(module=COMPOSE_MODULE)
@@ -853,9 +873,8 @@ class Baker:
         self.texel_fluid_fraction = per_texel(self.per_fluid, wp.float32, fluids)
         self.texel_velocity = per_texel(self.with_velocity, wp.vec3)
         self.texel_trail = per_texel(self.with_trail, wp.float32)
-        self.texel_trail_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)
-        self.texel_instant = per_texel(self.with_trail and not self.per_fluid, wp.float32)
-        self.texel_instant_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)
+        self.texel_slice = per_texel(self.with_trail, wp.float32)
+        self.texel_slice_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)
         self.texel_slope = per_texel(self.with_slope, wp.vec3)
         # where each particle was at the last bake; the first bake sees no motion
         self.previous_x = wp.zeros(particles.particle_count if self.with_trail else 1, dtype=wp.vec3, device=device)
@@ -875,7 +894,9 @@ class Baker:
         self.texel_dye8 = wp.full(self.texel_count if "color" in self.maps and self.per_fluid else 1,
                                   value=self.clear, dtype=wp.uint32, device=device)
         self.stain = per_texel(True, wp.vec4) if "stain" in self.maps else None
-        self.stain_passage = per_texel(True, wp.vec4) if "stain" in self.maps else None
+        # the most each fluid covered each texel since its passage began (see lay_stain)
+        self.stain_passage = per_texel(self.per_fluid, wp.float32, fluids) if "stain" in self.maps else None
+        self._no_stain = wp.zeros(1, dtype=wp.vec4, device=device)
         self.wetness = per_texel(True, wp.float32) if {"wetness", "roughness"} & set(self.maps) else None
 
         # static inputs of single maps
@@ -937,23 +958,24 @@ class Baker:
             self.dye_at_start = arrays["dye_at_start"].copy()
 
     def gather(self, state: State) -> None:
-        """Sums the particles of ``state`` at every covered texel (on the device).
+        """Sums the particles of ``state`` at every covered texel (on the device), sweeps the
+        trail and lays the stain.
 
-        The trail is the fluid fraction a texel saw since the last frame, phi_max = the largest
-        phi(x_t, tau) over the frame's time: the fraction sampled at instants between the
-        frames (each particle moved along the straight line between where it was and where it
-        is, the instants at most TRAIL_INSTANT_SPACING h apart on the longest path) and the
-        largest single particle's kernel at its closest pass, exact for a lone particle, which
-        instants would catch a little off its peak. A sum of each particle's own closest pass
-        instead counts every particle that passed in the frame, about phi (1 + run / h), in
-        steps at the ends of each particle's run, which the stain showed as chevrons a frame's
-        run apart wherever a sheet of fluid ran."""
+        The trail is the most fluid a texel saw since the last frame: the largest fluid fraction
+        over slices of the time between the frames (each particle on the straight line between
+        where it was and where it is, :func:`splat_trail_slice`), in which the longest path runs
+        at most TRAIL_SLICE_LENGTH h. The stain is laid slice by slice, in time order
+        (:func:`lay_stain`). A sum of each particle's own closest pass over the whole frame
+        instead counts every particle that passed in the frame, about phi (1 + run / h), and the
+        dye laid once a frame depends on where the frame's boundaries fall: both left marks a
+        frame's run apart wherever a sheet of fluid ran (the chevrons of two_paints on the UV
+        sphere)."""
         if self.film is not None and state.texel_film is None:
             raise FlowtexError("baker: the scene leaves a film but the state has none; build the state's "
                                "Simulation first (it attaches the film's arrays)")
         device = self.device
         for accumulator in (self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity, self.texel_trail,
-                            self.texel_trail_fluid, self.texel_slope, self.trail_length_max):
+                            self.texel_slope, self.texel_slice, self.texel_slice_fluid, self.trail_length_max):
             accumulator.zero_()
         if self.with_trail and self._first_bake:
             self.previous_x.assign(state.particle_x)
@@ -971,9 +993,8 @@ class Baker:
                     self.particles.particle_fluid, self.surface.points, self.surface.faces, self.surface.face_normal,
                     self.fluid_volume, self.fluid_film, *self._volume_inputs(state), self.radius, self._poly6, int(self.per_fluid),
                     int(self.with_velocity), int(self.with_trail), int(self.with_slope)],
-            outputs=[self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity, self.texel_trail,
-                     self.texel_trail_fluid, self.texel_slope, self.trail_start, self.trail_end, self.trail_volume,
-                     self.trail_length_max],
+            outputs=[self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity, self.texel_slope,
+                     self.trail_start, self.trail_end, self.trail_volume, self.trail_length_max],
             device=device,
         )
         if self.film is not None:
@@ -988,24 +1009,28 @@ class Baker:
                       outputs=[self.previous_x, previous_airborne], device=device)
 
     def _sweep_trail(self, state: State) -> None:
-        """Raises the trail (the closest passes, from the splat) to the fluid fraction at the
-        instants between the last frame and this one and at this frame, in time order (see
-        :meth:`gather`)."""
-        device, per_fluid = self.device, int(self.per_fluid)
+        """The trail over the slices of the time since the last frame, and the stain laid slice
+        by slice (see :meth:`gather`)."""
         longest = float(self.trail_length_max.numpy()[0])
-        instants = min(TRAIL_INSTANTS_MAX, math.ceil(longest / (TRAIL_INSTANT_SPACING * self.radius)))
-        for k in range(1, instants):
-            self.texel_instant.zero_()
-            self.texel_instant_fluid.zero_()
-            wp.launch(splat_trail_instant, dim=self.particles.particle_count,
+        slices = max(1, min(TRAIL_SLICES_MAX, math.ceil(longest / (TRAIL_SLICE_LENGTH * self.radius))))
+        for k in range(slices):
+            wp.launch(splat_trail_slice, dim=self.particles.particle_count,
                       inputs=[self.cells.arrays, self.trail_start, self.trail_end, self.trail_volume,
                               state.particle_face, self.particles.particle_fluid, self.surface.face_normal,
-                              k / instants, self.radius, self._poly6, per_fluid],
-                      outputs=[self.texel_instant, self.texel_instant_fluid], device=device)
-            wp.launch(raise_trail, dim=self.texel_count, inputs=[self.texel_instant, self.texel_instant_fluid, per_fluid],
-                      outputs=[self.texel_trail, self.texel_trail_fluid], device=device)
-        wp.launch(raise_trail, dim=self.texel_count, inputs=[self.texel_fraction, self.texel_fluid_fraction, per_fluid],
-                  outputs=[self.texel_trail, self.texel_trail_fluid], device=device)
+                              k / slices, (k + 1) / slices, self.radius, self._poly6, int(self.per_fluid)],
+                      outputs=[self.texel_slice, self.texel_slice_fluid], device=self.device)
+            self.take_trail_slice()
+
+    def take_trail_slice(self) -> None:
+        """Takes the slice of the trail in ``texel_slice`` (``texel_slice_fluid`` with several
+        fluids) into the trail and the stain, and clears it; see :func:`take_trail_slice`."""
+        stand_in = self.texel_slice_fluid
+        wp.launch(take_trail_slice, dim=self.texel_count,
+                  inputs=[self.texel_slice, self.texel_slice_fluid, self.fluid_color, int(self.per_fluid),
+                          int(self.stain is not None)],
+                  outputs=[self.texel_trail, self.stain if self.stain is not None else self._no_stain,
+                           self.stain_passage if self.stain_passage is not None else stand_in],
+                  device=self.device)
 
     def _volume_inputs(self, state: State) -> list:
         """The splat's particle volumes (the film pass's), or stand-ins without one."""
@@ -1049,17 +1074,14 @@ class Baker:
             self.dye_at_start = self._dye_totals()
 
     def compose(self, buffer: wp.array | None = None) -> wp.array:
-        """Advances stain, wetness and the remembered dye by the last :meth:`gather`, and composes
+        """Advances wetness and the remembered dye by the last :meth:`gather` (which lays the
+        stain itself, slice by slice), and composes
         every map asked for into ``buffer`` (a new :meth:`frame_buffer` when None; ``image_slots``
         says where each map goes) on the baker's device, which it returns."""
         if "color" in self.maps and self.per_fluid:
             wp.launch(remember_dye, dim=self.texel_count,
                       inputs=[self.texel_fraction, self.texel_fluid_fraction, self.fluid_color, self.srgb8_of_linear12],
                       outputs=[self.texel_dye8], device=self.device)
-        if self.stain is not None:
-            wp.launch(accumulate_stain, dim=self.texel_count,
-                      inputs=[self.texel_trail, self.texel_trail_fluid, self.fluid_color, int(self.per_fluid)],
-                      outputs=[self.stain, self.stain_passage], device=self.device)
         if self.wetness is not None:
             if self.film is not None:
                 self.film.dry_residue(self.wetness)

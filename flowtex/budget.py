@@ -33,8 +33,9 @@ PARTICLE_STATE_BYTES = 4 + 12 + 12 + 12 + 4
 STATE_COPIES = 4
 """The simulation's state and next_state, and on the CPU two snapshots in the frame pipeline."""
 
-PARTICLE_MODEL_BYTES = 4 + 12 + 12
-"""particle_fluid int32, and the baker's previous_x and previous_heading (wp.vec3)."""
+PARTICLE_MODEL_BYTES = 4 + 12 + 12 + 12 + 4
+"""particle_fluid int32, and the baker's previous_x, trail_start and trail_end (wp.vec3) and
+trail_volume (float32)."""
 
 MAX_NEIGHBORS = 48
 """Neighbour list capacity of SolverNeighbor (its ``max_neighbors`` default)."""
@@ -114,8 +115,9 @@ CELL_SORT_BYTES = 24 + 24 + 24 + 8 + 8 + 8
 """While the texels are sorted into cells, per covered texel: the unsorted texel_x and texel_normal,
 their float64 copy, cell indices, linear cell and order (int64)."""
 
-TRAIL_BYTES = 4
-"""The trail accumulator per covered texel on the device, which stain and wetness share."""
+TRAIL_BYTES = 4 + 4
+"""The trail accumulator and the fraction at one of its instants per covered texel on the device,
+which stain and wetness share."""
 
 MAP_TEXEL_BYTES = {
     # (device bytes per covered texel, bytes per image texel per frame)
@@ -199,10 +201,11 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
     covered = int(math.ceil(min(max(covered_fraction, 0.0), 1.0) * texels))
     fluids = len(scene.fluids)
     maps = set(scene.maps)
-    # dye shares per fluid, for the current frame and (with stain or wetness) along the trail
+    # dye shares per fluid, for the current frame and (with stain or wetness) along the trail and
+    # at its instants, and with a stain the most each fluid covered in the passage under way
     shares = fluids if fluids > 1 else 0
     trail = bool({"stain", "wetness", "roughness"} & maps)
-    device_per_covered = BAKER_TEXEL_BYTES + 4 * shares * (1 + trail)
+    device_per_covered = BAKER_TEXEL_BYTES + 4 * shares * (1 + 2 * trail + ("stain" in maps))
     image_bytes = 0
     for name in maps:
         device_bytes, image = MAP_TEXEL_BYTES[name]

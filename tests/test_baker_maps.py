@@ -54,6 +54,12 @@ def compose(baker: Baker, **accumulators) -> dict[str, np.ndarray]:
     return baker.unpack(baker.compose().numpy())
 
 
+def lay_stain(baker: Baker, fraction: np.ndarray, fluid_fraction: np.ndarray) -> None:
+    """Lays the stain of one slice of a trail whose fluid fractions are given per image texel."""
+    baker.texel_slice_fluid.assign(per_texel(baker, fluid_fraction.astype(np.float32)))
+    baker.take_trail_slice()
+
+
 def expected_image(baker: Baker, island_values: np.ndarray, background) -> np.ndarray:
     """Texel values (H * W, ...) padded as the texel map pads, ``background`` beyond."""
     image = island_values.reshape(SIZE, SIZE, *island_values.shape[1:])
@@ -101,10 +107,11 @@ def test_colour_map_mixes_dyes_in_linear_light_and_keeps_the_last_one_under_zero
 def test_stain_blends_towards_the_passing_dye_and_keeps_its_strongest_alpha(device):
     baker = make_baker(device, ("stain",), fluids=(Fluid(name="red", color=RED), Fluid(name="blue", color=BLUE)))
     left_half = (np.arange(SIZE * SIZE) % SIZE < 4).astype(np.float32)
-    compose(baker, texel_trail=1.2 * left_half, texel_trail_fluid=np.stack([1.2 * left_half, 0 * left_half], 1))
+    lay_stain(baker, 1.2 * left_half, np.stack([1.2 * left_half, 0 * left_half], 1))
     # blue passes over everything at half coverage
     everywhere = np.full(SIZE * SIZE, 0.375, dtype=np.float32)
-    image = compose(baker, texel_trail=everywhere, texel_trail_fluid=np.stack([0 * everywhere, everywhere], 1))["stain"]
+    lay_stain(baker, everywhere, np.stack([0 * everywhere, everywhere], 1))
+    image = compose(baker)["stain"]
 
     red, blue, half = srgb_to_linear(np.float32(RED)), srgb_to_linear(np.float32(BLUE)), coverage(0.375)
     on_red = np.append(linear_to_srgb8(red * (1 - half) + blue * half), 255)

@@ -124,3 +124,64 @@ def test_seeding_has_no_lattice_peak(source):
     model, state = seed_particles(surface, Scene(fluids=[Fluid(name="paint", source=source)], particle_count=1500))
     peak, looked = structure_factor_peak(state.particle_x.numpy().astype(np.float64), model.spacing)
     assert peak < math.log(looked) + 14.0
+
+
+def run_mixed_sheet(device, frames: int, step: float):
+    """Bakes a square sheet of red and blue particles mixed at random (Poisson-disk placed, so
+    no lattice) sliding rigidly along +x by ``step`` smoothing lengths a frame; returns the
+    baker, the sheet's trailing edge at the first and last frame, and h."""
+    mesh = plane(size=1.0, divisions=8)
+    surface = Surface.from_mesh(mesh, device=device)
+    scene = Scene(fluids=[Fluid(name="red", color=RED, source=Source(kind="uv_rect", rect=(0.02, 0.35, 0.32, 0.65))),
+                          Fluid(name="blue", color=BLUE)],
+                  particle_count=225, maps=("stain",), resolution=256, seed=3)
+    model, state = seed_particles(surface, Scene(fluids=scene.fluids[:1], particle_count=225,
+                                                  resolution=256, seed=3))
+    start = state.particle_x.numpy().astype(np.float64)
+    fluid = np.random.default_rng(5).integers(0, 2, len(start)).astype(np.int32)
+    h = model.smoothing_length
+    texel_map = build_texel_map(mesh.face_uvs, scene.resolution, device=device)
+    baker = None
+    for frame in range(frames):
+        points = start + [step * h * frame, 0.0, 0.0]
+        face, bary = faces_and_barys(surface, points)
+        model, state = particles_at(surface, scene, face, bary, fluid, model.spacing)
+        if baker is None:
+            baker = Baker(surface, model, texel_map, scene, mesh)
+        baker.bake(state)
+    return baker, (start[:, 0].min(), start[:, 0].min() + step * h * (frames - 1)), h
+
+
+def test_a_sheet_running_over_the_surface_leaves_no_marks_a_frame_apart(device):
+    """Behind a sheet of two paints mixed at random that slides rigidly over the surface, the
+    stain is the same all along the run: nothing marks where the frames' boundaries fell. The
+    trail taken as the sum of each particle's closest pass over its whole run of the frame, with
+    the dye laid once a frame, rose from the sheet's tail colour to its bulk colour across each
+    frame's run and jumped back at the next: a sawtooth a frame's run apart, coherent across the
+    sheet (the chevrons of two_paints on the UV sphere), of amplitude 0.056 in the blue share.
+
+    The blue share of the stain, averaged across the sheet, is Fourier-analysed along the run
+    over the stretch the whole sheet passed. At the frame's period its amplitude must stay under
+    0.005: the red channel then moves by 0.005 |red - blue| = 0.003 in linear light, under one
+    8-bit sRGB step at that level."""
+    step = 1.7
+    baker, (tail_first, tail_last), h = run_mixed_sheet(device, frames=14, step=step)
+    x = baker.cells.arrays.texel_x.numpy().astype(np.float64)
+    red, blue = srgb_to_linear(np.array(RED)), srgb_to_linear(np.array(BLUE))
+    stain = baker.stain.numpy()
+    share = (stain[:, 0] - red[0]) / (blue[0] - red[0])
+    # the stretch every part of the sheet (0.3 long) ran over and its tail left, across its middle
+    texel = 1.0 / 256
+    bins = np.arange(tail_first + 0.3 + h, tail_last - h, texel)
+    across = (np.abs(x[:, 1]) < 0.1) & (stain[:, 3] > 0.0)
+    index = np.digitize(x[across, 0], bins)
+    inside = (index > 0) & (index < len(bins))
+    counts = np.bincount(index[inside], minlength=len(bins))[1:len(bins)]
+    assert counts.min() > 20
+    profile = np.bincount(index[inside], weights=share[across][inside], minlength=len(bins))[1:len(bins)] / counts
+    window = np.hanning(len(profile))
+    amplitude = 2.0 * np.abs(np.fft.rfft((profile - profile.mean()) * window)) / window.sum()
+    frequency = np.fft.rfftfreq(len(profile), d=texel)
+    frame_bin = int(np.argmin(np.abs(frequency - 1.0 / (step * h))))
+    assert 3 <= frame_bin <= len(amplitude) - 3 and np.all(stain[across][inside, 3] > 0.99)
+    assert amplitude[frame_bin - 1:frame_bin + 2].max() < 0.005
