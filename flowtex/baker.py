@@ -414,20 +414,50 @@ def mixed_dye(fluid_fraction: wp.array2d(dtype=float), t: int, fluid_color: wp.a
     return dye
 
 
+@wp.func
+def paint_coverage(fraction: float, residue_wet: wp.array(dtype=float), with_film: int, t: int):
+    """How much paint covers texel ``t`` now, the colour maps' alpha: the coverage of the fluid
+    standing there, and with a film (flowtex/film.py) at least the opacity of the wet residue
+    the fluid left, which is paint lying on the surface as much as the fluid is (a running
+    parcel thins as it lays its film, so its own fraction alone leaves holes and specks where
+    the film is continuous); dried residue and absorbed fluid are the stain's alone."""
+    alpha = coverage(fraction)
+    if with_film:
+        alpha = wp.max(alpha, residue_wet[t])
+    return alpha
+
+
+@wp.func
+def wet_dye(texel_fluid_fraction: wp.array2d(dtype=float), texel_fraction: wp.array(dtype=float),
+            fluid_color: wp.array(dtype=wp.vec3), per_fluid: int, residue_fluid: wp.array(dtype=wp.int32),
+            with_film: int, t: int):
+    """Linear RGB of the paint on texel ``t``: the standing fluids' mixed dye where they cover
+    it, else the colour of the fluid that left the residue (with a film; the first fluid's without)."""
+    if texel_fraction[t] > COVERAGE_START:
+        return mixed_dye(texel_fluid_fraction, t, fluid_color, per_fluid)
+    if with_film:
+        return fluid_color[residue_fluid[t]]
+    return fluid_color[0]
+
+
 @wp.kernel(module=COMPOSE_MODULE)
 def remember_dye(
     texel_fraction: wp.array(dtype=float),
     texel_fluid_fraction: wp.array2d(dtype=float),
     fluid_color: wp.array(dtype=wp.vec3),
+    residue_wet: wp.array(dtype=float),
+    residue_fluid: wp.array(dtype=wp.int32),
+    with_film: int,
     srgb8_of_linear12: wp.array(dtype=wp.uint8),
     texel_dye8: wp.array(dtype=wp.uint32),
 ):
-    """The dye of the last frame that covered each texel, as sRGB bytes with alpha 0: the colour
-    map keeps it under zero alpha once the fluid has gone, so filtering blends towards the dye
-    rather than black."""
+    """The dye of the last frame that covered each texel with paint (:func:`paint_coverage`),
+    as sRGB bytes with alpha 0: the colour map keeps it under zero alpha once the paint has
+    gone, so filtering blends towards the dye rather than black."""
     t = wp.tid()
-    if texel_fraction[t] > COVERAGE_START:
-        texel_dye8[t] = srgba8(srgb8_of_linear12, mixed_dye(texel_fluid_fraction, t, fluid_color, 1), wp.uint32(0))
+    if texel_fraction[t] > COVERAGE_START or paint_coverage(texel_fraction[t], residue_wet, with_film, t) > 0.0:
+        dye = wet_dye(texel_fluid_fraction, texel_fraction, fluid_color, 1, residue_fluid, with_film, t)
+        texel_dye8[t] = srgba8(srgb8_of_linear12, dye, wp.uint32(0))
 
 
 @wp.func
@@ -534,20 +564,21 @@ def compose_color_image(
     texel_fraction: wp.array(dtype=float),
     texel_dye8: wp.array(dtype=wp.uint32),
     per_fluid: int,
+    residue_wet: wp.array(dtype=float),
+    with_film: int,
     clear: wp.uint32,
     image: wp.array(dtype=wp.uint32),
 ):
-    """Colour map, RGBA: the dye in sRGB, alpha = coverage; one fluid's dye, and the background
-    beyond the padding, are ``clear``: the first fluid's colour with zero alpha."""
+    """Colour map, RGBA: the dye in sRGB, alpha the paint's coverage (:func:`paint_coverage`); one
+    fluid's dye, and the background beyond the padding, are ``clear``: the first fluid's colour
+    with zero alpha."""
     i = wp.tid()
     s = image_source[i]
     value = clear
     if s >= 0:
         if per_fluid:
             value = texel_dye8[s]
-        fraction = texel_fraction[s]
-        if fraction > COVERAGE_START:
-            value = value | (unit_to_8bit(coverage(fraction)) << wp.uint32(24))
+        value = value | (unit_to_8bit(paint_coverage(texel_fraction[s], residue_wet, with_film, s)) << wp.uint32(24))
     image[i] = value
 
 
@@ -641,22 +672,24 @@ def compose_composite_image(
     texel_fluid_fraction: wp.array2d(dtype=float),
     fluid_color: wp.array(dtype=wp.vec3),
     per_fluid: int,
+    residue_wet: wp.array(dtype=float),
+    residue_fluid: wp.array(dtype=wp.int32),
+    with_film: int,
     base_color: wp.array(dtype=wp.vec3),
     base_color8: wp.array(dtype=wp.uint32),
     srgb8_of_linear12: wp.array(dtype=wp.uint8),
     image: wp.array2d(dtype=wp.uint8),
 ):
-    """Composite map, RGB in sRGB: dye over the asset's base colour (linear, and as sRGB bytes
-    where no fluid is), mixed in linear light by the coverage a, dye a + base (1 - a); black
-    beyond the padding."""
+    """Composite map, RGB in sRGB: the paint (:func:`wet_dye`) over the asset's base colour
+    (linear, and as sRGB bytes where no paint is), mixed in linear light by the paint's coverage
+    a (:func:`paint_coverage`), dye a + base (1 - a); black beyond the padding."""
     i = wp.tid()
     s = image_source[i]
     rgb = wp.uint32(0)
     if s >= 0:
-        fraction = texel_fraction[s]
-        if fraction > COVERAGE_START:
-            alpha = coverage(fraction)
-            dye = mixed_dye(texel_fluid_fraction, s, fluid_color, per_fluid)
+        alpha = paint_coverage(texel_fraction[s], residue_wet, with_film, s)
+        if alpha > 0.0:
+            dye = wet_dye(texel_fluid_fraction, texel_fraction, fluid_color, per_fluid, residue_fluid, with_film, s)
             rgb = srgba8(srgb8_of_linear12, dye * alpha + base_color[s] * (1.0 - alpha), wp.uint32(0))
         else:
             rgb = base_color8[s]
@@ -897,6 +930,8 @@ class Baker:
         # the most each fluid covered each texel since its passage began (see lay_stain)
         self.stain_passage = per_texel(self.per_fluid, wp.float32, fluids) if "stain" in self.maps else None
         self._no_stain = wp.zeros(1, dtype=wp.vec4, device=device)
+        self._no_stain_opacity = wp.zeros(1, dtype=wp.float32, device=device)
+        self._no_residue_fluid = wp.zeros(1, dtype=wp.int32, device=device)
         self.wetness = per_texel(True, wp.float32) if {"wetness", "roughness"} & set(self.maps) else None
 
         # static inputs of single maps
@@ -1080,7 +1115,8 @@ class Baker:
         says where each map goes) on the baker's device, which it returns."""
         if "color" in self.maps and self.per_fluid:
             wp.launch(remember_dye, dim=self.texel_count,
-                      inputs=[self.texel_fraction, self.texel_fluid_fraction, self.fluid_color, self.srgb8_of_linear12],
+                      inputs=[self.texel_fraction, self.texel_fluid_fraction, self.fluid_color, *self._wet_residue(),
+                              self.srgb8_of_linear12],
                       outputs=[self.texel_dye8], device=self.device)
         if self.wetness is not None:
             if self.film is not None:
@@ -1185,7 +1221,9 @@ class Baker:
         texels = self.texel_map.width * self.texel_map.height
         source, fraction, per_fluid = self.image_source, self.texel_fraction, int(self.per_fluid)
         if name == "color":
-            launch = (compose_color_image, texels, [source, fraction, self.texel_dye8, per_fluid, self.clear])
+            wet, _, with_film = self._wet_residue()
+            launch = (compose_color_image, texels, [source, fraction, self.texel_dye8, per_fluid, wet, with_film,
+                                                    self.clear])
         elif name == "stain" and self.film is not None:
             launch = self.film.stain_launch(source, self.stain, fraction, self.clear, self.fluid_color,
                                              self.srgb8_of_linear12)
@@ -1213,10 +1251,17 @@ class Baker:
             launch = (compose_roughness_image, texels, [source, self.wetness, self.base_roughness, WET_ROUGHNESS])
         else:
             launch = (compose_composite_image, texels, [source, fraction, self.texel_fluid_fraction, self.fluid_color,
-                                                        per_fluid, self.base_color, self.base_color8,
+                                                        per_fluid, *self._wet_residue(), self.base_color, self.base_color8,
                                                         self.srgb8_of_linear12])
         kernel, dim, inputs = launch
         wp.launch(kernel, dim=dim, inputs=inputs, outputs=[image], device=self.device)
+
+    def _wet_residue(self) -> list:
+        """The colour maps' view of the film: the wet residue's opacity, the fluid that left it and
+        1, or stand-ins and 0 where the scene has no film."""
+        if self.film is None:
+            return [self._no_stain_opacity, self._no_residue_fluid, 0]
+        return [self.film.residue_wet, self.film.residue_fluid, 1]
 
     def _flow_frames(self) -> np.ndarray:
         """Per face, the 2x3 map J^+ = G^-1 J^T from a 3D velocity to a UV velocity."""

@@ -226,6 +226,36 @@ def test_wet_residue_is_darker_and_wet_until_the_fluid_dries():
     assert wet_albedo(0.5) == pytest.approx(0.5 * 0.6456, rel=1e-3)
 
 
+def test_the_colour_map_shows_the_wet_film_a_running_paint_leaves_without_holes():
+    """A parcel thins as it lays its film, so the fluid's own fraction falls below the coverage's
+    start where its film lies: counted alone it left the colour map in holes and specks mid-run
+    (64% of the stained area under half the stain's alpha here) where the stain was continuous.
+    The wet residue is paint on the surface as the fluid is: while it is wet and nothing soaks
+    in, the colour map's alpha is the stain's, texel for texel, and so is the composite's."""
+    scene = Scene(fluids=[Fluid(name="paint", color=(0.8, 0.5, 0.3), deposit_rate=3e-5, drying_time=10.0,
+                                source=TOP_BAND)],
+                  particle_count=150, fps=24.0, resolution=64, maps=("color", "stain", "composite"))
+    mesh = plane(size=1.0, divisions=8)
+    surface = Surface.from_mesh(mesh, device="cpu")
+    particles, state = seed_particles(surface, scene)
+    simulation = Simulation(surface, particles, state, scene)
+    baker = Baker(surface, particles, build_bake_texel_map(mesh, 64, device="cpu"), scene, mesh)
+    baker.bake(simulation.state)
+    for frame in range(2, 12):
+        simulation.advance_frame(frame)
+        images = baker.bake(simulation.state)
+    color_alpha, stain_alpha = images["color"][..., 3], images["stain"][..., 3]
+    stained = stain_alpha > 128
+    assert stained.sum() > 100 and simulation.film.volume_balance(simulation.state)["residue_m3"] > 0.0
+    np.testing.assert_array_equal(color_alpha, stain_alpha)
+    # the composite lays the paint over the (white) base by the same alpha
+    base = np.float32(1.0)
+    paint = srgb_to_linear(np.float32(0.8))
+    alpha = color_alpha[stained].astype(np.float32) / 255
+    red = srgb_to_linear(images["composite"][stained][:, 0].astype(np.float32) / 255)
+    np.testing.assert_allclose(red, paint * alpha + base * (1 - alpha), atol=0.01)
+
+
 def test_a_scene_without_film_keys_builds_no_film_pass_and_no_buffer():
     scene = Scene(fluids=[Fluid(name="paint", source=TOP_BAND)], particle_count=60, resolution=32,
                   maps=("stain", "thickness"))
