@@ -62,6 +62,10 @@ MAX_TEXEL_CELLS = 1 << 24
 # than the cap, whatever the fluid's speed.
 TRAIL_SLICE_LENGTH = 0.25
 TRAIL_SLICES_MAX = 16
+# The normal map takes the residue's slope from blocks of texels at most this many smoothing
+# lengths across, each a sample of the residue's volume: eight or more samples over a kernel's
+# radius integrate its gradient closely, for far fewer terms than one per texel.
+RESIDUE_BLOCK_LENGTH = 0.125
 # Coverage is the SPH estimate of the fluid fraction (1 inside the fluid, 0 outside); alpha
 # rises smoothly between these fractions, so a lone particle leaves a faint mark and a film a
 # solid one with a soft edge about one smoothing length wide.
@@ -241,6 +245,90 @@ def splat_particles_to_texels(
                 if with_slope:
                     slope = grad_w_poly6(texel - x, r, radius, poly6)
                     wp.atomic_add(texel_slope, t, (volume * fluid_film[fluid]) * slope)
+
+
+@wp.kernel
+def gather_residue_blocks(residue_thickness: wp.array(dtype=float), texel_area: wp.array(dtype=float),
+                          texel_block: wp.array(dtype=wp.int32), texel_x: wp.array(dtype=wp.vec3),
+                          block_volume: wp.array(dtype=float), block_moment: wp.array(dtype=wp.vec3)):
+    """The residue's volume per block of texels, V_b = sum of t_k a_k over the block's texels
+    [m x area], and its first moment, sum of t_k a_k x_k."""
+    k = wp.tid()
+    volume = residue_thickness[k] * texel_area[k]
+    if volume > 0.0:
+        wp.atomic_add(block_volume, texel_block[k], volume)
+        wp.atomic_add(block_moment, texel_block[k], volume * texel_x[k])
+
+
+@wp.func
+def add_block_slope(cells: TexelCellsArrays, volume: float, x: wp.vec3, n: wp.vec3, radius: float, poly6: float,
+                    texel_slope: wp.array(dtype=wp.vec3)):
+    """Adds V grad W(x_t - x) to the texels within reach of x facing as n."""
+    lo = cell_of(x - wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
+    hi = cell_of(x + wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
+    for i in range(lo[0], hi[0] + 1):
+        for j in range(lo[1], hi[1] + 1):
+            row = (i * cells.dims[1] + j) * cells.dims[2]
+            for t in range(cells.cell_start[row + lo[2]], cells.cell_start[row + hi[2] + 1]):
+                offset = cells.texel_x[t] - x
+                r = wp.length(offset)
+                if r < radius and wp.dot(n, cells.texel_normal[t]) >= FACING_COS:
+                    wp.atomic_add(texel_slope, t, volume * grad_w_poly6(offset, r, radius, poly6))
+
+
+@wp.kernel
+def splat_residue_slope(
+    cells: TexelCellsArrays,
+    block_volume: wp.array(dtype=float),
+    block_moment: wp.array(dtype=wp.vec3),
+    block_texel: wp.array(dtype=wp.int32),
+    radius: float,
+    poly6: float,
+    meters_per_unit: float,
+    laid_volume: wp.array(dtype=float),
+    laid_moment: wp.array(dtype=wp.vec3),
+    residue_slope: wp.array(dtype=wp.vec3),
+):
+    """The slope of the residue smoothed over a particle's footprint,
+    :math:`\\nabla R(x_t) = \\sum_b V_b \\nabla W_{poly6}(x_t - x_b)`, the residue R(x) =
+    sum_b V_b W(|x - x_b|) taken as SPH takes the fluid, each block b of texels a sample of
+    volume V_b (its texels' residue thickness times area) at its centroid x_b (so a residue that
+    varies linearly over a block is integrated exactly), facing as the block's middle texel; in
+    3D, so the slope is the same on both sides of a UV seam, and in m/m (V_b in m x simulation
+    area, W's gradient per simulation length cubed, over the metres per simulation unit).
+    The sum is linear in the residue, which changes only where fluid runs: ``residue_slope``
+    keeps it from frame to frame, and a block whose volume or moment changed since it was
+    last laid (``laid_volume``, ``laid_moment``) takes its old term out and puts its new one in."""
+    b = wp.tid()
+    volume = block_volume[b]
+    moment = block_moment[b]
+    if volume == laid_volume[b] and wp.length_sq(moment - laid_moment[b]) == 0.0:
+        return
+    n = cells.texel_normal[block_texel[b]]
+    if laid_volume[b] > 0.0:
+        add_block_slope(cells, -laid_volume[b] / meters_per_unit, laid_moment[b] / laid_volume[b], n, radius, poly6,
+                        residue_slope)
+    if volume > 0.0:
+        add_block_slope(cells, volume / meters_per_unit, moment / volume, n, radius, poly6, residue_slope)
+    laid_volume[b] = volume
+    laid_moment[b] = moment
+
+
+@wp.kernel
+def count_changed_blocks(block_volume: wp.array(dtype=float), block_moment: wp.array(dtype=wp.vec3),
+                         laid_volume: wp.array(dtype=float), laid_moment: wp.array(dtype=wp.vec3),
+                         changed: wp.array(dtype=wp.int32)):
+    """How many blocks' residue changed since it was last laid into the residue's slope."""
+    b = wp.tid()
+    if block_volume[b] != laid_volume[b] or wp.length_sq(block_moment[b] - laid_moment[b]) > 0.0:
+        wp.atomic_add(changed, 0, 1)
+
+
+@wp.kernel
+def add_slopes(residue_slope: wp.array(dtype=wp.vec3), texel_slope: wp.array(dtype=wp.vec3)):
+    """The film's slope: the fluid's and the residue's."""
+    t = wp.tid()
+    texel_slope[t] = texel_slope[t] + residue_slope[t]
 
 
 @wp.kernel
@@ -840,8 +928,8 @@ class Baker:
             uint32, with several fluids and "color"; a one-element stand-in otherwise.
         residue_thickness: The residue's film [m], shape (K,), float32, which the thickness and
             height maps add to the fluid's; None where the scene has no film pass (flowtex/film.py,
-            whose :class:`~flowtex.film.FilmMaps` fills it each gather; the normal map does not
-            see its slope yet).
+            whose :class:`~flowtex.film.FilmMaps` fills it each gather; the normal map adds its
+            slope, see :func:`splat_residue_slope`).
         film: The film's maps (residue, its wetness and the stain it leaves), or None.
         height_scale: The thickness [m] that height 1 stands for.
         map_files: How each map is written (format, depth, metadata), by map name.
@@ -963,12 +1051,64 @@ class Baker:
         if Film.uses_film(scene):
             self.film = FilmMaps(particles, scene, covered, self.texel_area * particles.meters_per_simulation_unit**2)
             self.residue_thickness = self.film.residue_thickness
+        # the residue's samples for the normal map's slope (see splat_residue_slope)
+        self.residue_blocks = None
+        if self.film is not None and self.with_slope:
+            self.residue_blocks = self._residue_blocks(covered, texel_map.width)
 
         self.image_slots = image_slots(self.maps, texel_map.width, texel_map.height, fluids)
         last = self.image_slots[self.maps[-1]]
         self.image_bytes = last.offset + last.size
         self._device_buffer: wp.array | None = None
         self.passes = ["gather"] + [m for m in self.maps if m != "color"]
+
+    def _residue_blocks(self, covered: np.ndarray, width: int) -> tuple[wp.array, ...]:
+        """Square blocks of texels of the image, each a sample of the residue's volume:
+        (texel_block, the block of each baker texel, shape (K,); block_texel, the covered texel
+        nearest each block's covered texels' centre, whose normal the block faces by, shape (B,);
+        the texel areas [simulation units^2], shape (K,); the blocks' volumes and moments, and
+        those last laid into the residue's slope, shape (B,); the residue's slope, shape (K,)),
+        on the device."""
+        side = max(1, int(RESIDUE_BLOCK_LENGTH * self.radius / np.median(np.sqrt(self.texel_area))))
+        row, col = np.divmod(covered, width)
+        _, block = np.unique((row // side) * (width // side + 1) + col // side, return_inverse=True)
+        counts = np.bincount(block)
+        centre_row, centre_col = np.bincount(block, row) / counts, np.bincount(block, col) / counts
+        away = (row - centre_row[block]) ** 2 + (col - centre_col[block]) ** 2
+        nearest = np.lexsort((away, block))
+        first = nearest[np.searchsorted(block[nearest], np.arange(len(counts)))]
+        device = self.device
+        return (wp.array(block.astype(np.int32), dtype=wp.int32, device=device),
+                wp.array(first.astype(np.int32), dtype=wp.int32, device=device),
+                wp.array(self.texel_area.astype(np.float32), dtype=wp.float32, device=device),
+                wp.zeros(len(first), dtype=wp.float32, device=device), wp.zeros(len(first), dtype=wp.vec3, device=device),
+                wp.zeros(len(first), dtype=wp.float32, device=device), wp.zeros(len(first), dtype=wp.vec3, device=device),
+                wp.zeros(self.texel_count, dtype=wp.vec3, device=device))
+
+    def _add_residue_slope(self) -> None:
+        """Adds the residue's slope, smoothed over the footprint, to the fluid's (see
+        :func:`splat_residue_slope`)."""
+        (texel_block, block_texel, texel_area, block_volume, block_moment, laid_volume, laid_moment,
+         residue_slope) = self.residue_blocks
+        block_volume.zero_()
+        block_moment.zero_()
+        wp.launch(gather_residue_blocks, dim=self.texel_count,
+                  inputs=[self.residue_thickness, texel_area, texel_block, self.texel_x],
+                  outputs=[block_volume, block_moment], device=self.device)
+        # where most blocks changed, laying them afresh costs half of taking each old term out
+        changed = wp.zeros(1, dtype=wp.int32, device=self.device)
+        wp.launch(count_changed_blocks, dim=len(block_texel),
+                  inputs=[block_volume, block_moment, laid_volume, laid_moment], outputs=[changed], device=self.device)
+        if 2 * int(changed.numpy()[0]) > len(block_texel):
+            residue_slope.zero_()
+            laid_volume.zero_()
+            laid_moment.zero_()
+        wp.launch(splat_residue_slope, dim=len(block_texel),
+                  inputs=[self.cells.arrays, block_volume, block_moment, block_texel, self.radius, self._poly6,
+                          float(self.particles.meters_per_simulation_unit)],
+                  outputs=[laid_volume, laid_moment, residue_slope], device=self.device)
+        wp.launch(add_slopes, dim=self.texel_count, inputs=[residue_slope], outputs=[self.texel_slope],
+                  device=self.device)
 
     def checkpoint(self) -> dict[str, np.ndarray]:
         """What the next frames' maps depend on (stain and the passage under way, wetness, the dye
@@ -1034,6 +1174,8 @@ class Baker:
         )
         if self.film is not None:
             self.film.gather(state)
+        if self.residue_blocks is not None:
+            self._add_residue_slope()
         if self.per_fluid:
             wp.launch(sum_fluid_shares, dim=self.texel_count, inputs=[self.texel_fluid_fraction],
                       outputs=[self.texel_fraction], device=device)

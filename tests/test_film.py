@@ -146,12 +146,14 @@ def test_volume_soaks_in_where_the_absorbency_map_is_white_and_not_where_it_is_b
     assert balance["relative_error"] < 1e-12
 
 
-def settled_bake(residue_per_texel, fluid_per_texel=None, colors=((0.8, 0.5, 0.3),)):
-    """A baker over a plane whose particles have all settled, with a residue (and the fluid that
-    left it, one fluid of each colour) set per texel."""
+def settled_plane(residue_per_texel, fluid_per_texel=None, colors=((0.8, 0.5, 0.3),), size=32,
+                  maps=("stain", "wetness", "thickness")):
+    """A plane whose particles have all settled, with a residue (and the fluid that left it, one
+    fluid of each colour) set per texel of a ``size`` x ``size`` map, and a baker over it:
+    (baker, state, scene, mesh)."""
     fluids = [Fluid(name=f"paint{k}", color=color, deposit_rate=1e-5, drying_time=1.0, source=TOP_BAND)
               for k, color in enumerate(colors)]
-    scene = Scene(fluids=fluids, particle_count=40, fps=24.0, resolution=32, maps=("stain", "wetness", "thickness"))
+    scene = Scene(fluids=fluids, particle_count=40, fps=24.0, resolution=size, maps=maps)
     mesh = plane(size=1.0, divisions=8)
     surface = Surface.from_mesh(mesh, device="cpu")
     particles, state = seed_particles(surface, scene)
@@ -160,11 +162,17 @@ def settled_bake(residue_per_texel, fluid_per_texel=None, colors=((0.8, 0.5, 0.3
     state.particle_airborne.fill_(int(SETTLED))
     state.particle_volume.zero_()
     texels = state.texel_film.numpy()
-    texels[:, 0] = residue_per_texel(np.arange(32 * 32) % 32)
+    texels[:, 0] = residue_per_texel(np.arange(size * size) % size)
     if fluid_per_texel is not None:
-        texels[:, 4] = fluid_per_texel(np.arange(32 * 32) % 32)
+        texels[:, 4] = fluid_per_texel(np.arange(size * size) % size)
     state.texel_film.assign(texels)
-    baker = Baker(surface, particles, build_bake_texel_map(mesh, 32, device="cpu"), scene, mesh)
+    baker = Baker(surface, particles, build_bake_texel_map(mesh, size, device="cpu"), scene, mesh)
+    return baker, state, scene, mesh
+
+
+def settled_bake(residue_per_texel, fluid_per_texel=None, colors=((0.8, 0.5, 0.3),)):
+    """The images of :func:`settled_plane` at 32 x 32, and its baker."""
+    baker, state, _, _ = settled_plane(residue_per_texel, fluid_per_texel, colors)
     return baker.bake(state), baker
 
 
@@ -178,6 +186,34 @@ def test_the_stain_grows_with_the_residue_and_the_thickness_map_shows_it():
     assert np.all(np.diff(alpha[1:-1]) >= 0) and alpha[-2] > alpha[1]
     texel_area = baker.surface.host_face_area.sum() / (32 * 32) * baker.particles.meters_per_simulation_unit**2
     np.testing.assert_allclose(images["thickness"][16, 1:-1], residue(np.arange(1, 31)) / texel_area, rtol=1e-5)
+
+
+def test_the_normal_map_tilts_by_the_slope_of_a_residue_ramp():
+    """A residue rising steadily along U (the plane's +x), the fluid settled: the thickness map is
+    a ramp t = c x, and the normal map leans by its slope everywhere a footprint away from the
+    plane's edges, n = normalize(-c, 0, 1) (the residue smoothed over a particle's footprint
+    before its gradient is taken, as SPH takes the fluid's); it was flat, the residue unseen."""
+    baker, state, scene, mesh = settled_plane(lambda column: 2e-8 * column, size=64, maps=("thickness", "normal"))
+    images = baker.bake(state)
+    thickness = images["thickness"].astype(np.float64)
+    texel_m = baker.particles.meters_per_simulation_unit * baker.surface.stats.diagonal / math.sqrt(2) / 64
+    ramp = np.diff(thickness[32, 8:-8]) / texel_m
+    assert np.ptp(ramp) < 1e-3 * ramp.mean()
+    normal = images["normal"].astype(np.float64) * 2.0 - 1.0
+    reach = int(math.ceil(baker.radius / (baker.surface.stats.diagonal / math.sqrt(2)) * 64)) + 1
+    inner = normal[reach:-reach, reach:-reach]
+    slope_x, slope_y = -inner[..., 0] / inner[..., 2], -inner[..., 1] / inner[..., 2]
+    assert ramp.mean() > 0.01, "steep enough to test"
+    np.testing.assert_allclose(slope_x, ramp.mean(), rtol=0.01)
+    np.testing.assert_allclose(slope_y, 0.0, atol=0.01 * ramp.mean())
+    # the slope is kept from frame to frame and only the blocks whose residue changed are laid
+    # again: after a change to a third of the texels it is the slope a fresh bake finds
+    texels = state.texel_film.numpy()
+    texels[: len(texels) // 3, 0] *= 1.5
+    state.texel_film.assign(texels)
+    kept = baker.bake(state)["normal"].copy()
+    fresh = Baker(baker.surface, baker.particles, baker.texel_map, scene, mesh)
+    np.testing.assert_allclose(kept, fresh.bake(state)["normal"], atol=1e-5)
 
 
 def test_residue_where_no_trail_was_recorded_has_the_colour_of_the_fluid_that_left_it():
