@@ -29,7 +29,8 @@ t(x) = sum_j V_j W(|x - x_j|) = sum_f d_f phi_f(x), with phi_f the fluid fractio
 use, so it integrates to the volume over the surface (W integrates to 1 in 2D) and is d_f inside
 a film at rest; the residue a drying film leaves (issue 17) adds to it per texel. The normal
 map's slope is the exact gradient of the same sum, grad t = sum_j V_j grad W, which, unlike
-differences between texels, is the same on both sides of a UV seam.
+differences between texels, is the same on both sides of a UV seam; the residue's slope is
+taken the same way, from the residue smoothed over the footprint (:func:`splat_residue_slope`).
 """
 
 from __future__ import annotations
@@ -1055,6 +1056,7 @@ class Baker:
         self.residue_blocks = None
         if self.film is not None and self.with_slope:
             self.residue_blocks = self._residue_blocks(covered, texel_map.width)
+            self._changed_blocks = wp.zeros(1, dtype=wp.int32, device=device)
 
         self.image_slots = image_slots(self.maps, texel_map.width, texel_map.height, fluids)
         last = self.image_slots[self.maps[-1]]
@@ -1096,7 +1098,8 @@ class Baker:
                   inputs=[self.residue_thickness, texel_area, texel_block, self.texel_x],
                   outputs=[block_volume, block_moment], device=self.device)
         # where most blocks changed, laying them afresh costs half of taking each old term out
-        changed = wp.zeros(1, dtype=wp.int32, device=self.device)
+        changed = self._changed_blocks
+        changed.zero_()
         wp.launch(count_changed_blocks, dim=len(block_texel),
                   inputs=[block_volume, block_moment, laid_volume, laid_moment], outputs=[changed], device=self.device)
         if 2 * int(changed.numpy()[0]) > len(block_texel):

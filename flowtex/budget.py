@@ -116,7 +116,7 @@ CELL_SORT_BYTES = 24 + 24 + 24 + 8 + 8 + 8
 their float64 copy, cell indices, linear cell and order (int64)."""
 
 TRAIL_BYTES = 4 + 4
-"""The trail accumulator and the fraction at one of its instants per covered texel on the device,
+"""The trail accumulator and the fraction of one of its slices per covered texel on the device,
 which stain and wetness share."""
 
 MAP_TEXEL_BYTES = {
@@ -201,8 +201,8 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
     covered = int(math.ceil(min(max(covered_fraction, 0.0), 1.0) * texels))
     fluids = len(scene.fluids)
     maps = set(scene.maps)
-    # dye shares per fluid, for the current frame and (with stain or wetness) along the trail and
-    # at its instants, and with a stain the most each fluid covered in the passage under way
+    # dye shares per fluid, for the current frame and (with stain or wetness) in a slice of the
+    # trail, and with a stain the most each fluid covered in the passage under way
     shares = fluids if fluids > 1 else 0
     trail = bool({"stain", "wetness", "roughness"} & maps)
     device_per_covered = BAKER_TEXEL_BYTES + 4 * shares * (1 + 2 * trail + ("stain" in maps))
