@@ -403,7 +403,8 @@ def sum_fluid_shares(texel_fluid_fraction: wp.array2d(dtype=float), texel_fracti
 
 @dataclass(frozen=True, eq=False)
 class TexelCells:
-    """Covered texels sorted into a dense grid of cells about half a smoothing length wide.
+    """Covered texels sorted into a dense grid of cells about a quarter of a smoothing length wide
+    (the box around a particle's disc or a slice of its path then holds few texels beyond its reach).
 
     Attributes:
         covered: Flat image index of each baker texel, in cell order, shape (K,), int64 (host).
@@ -429,7 +430,7 @@ class TexelCells:
         x = texel_x.numpy().astype(np.float64)
         lower, upper = surface.bounds
         extent = np.maximum(upper - lower, 1e-12 * surface.stats.diagonal)
-        cell = max(0.5 * radius, float(np.prod(extent) / MAX_TEXEL_CELLS) ** (1.0 / 3.0))
+        cell = max(0.25 * radius, float(np.prod(extent) / MAX_TEXEL_CELLS) ** (1.0 / 3.0))
         dims = np.maximum(1, np.ceil(extent / cell).astype(np.int64) + 1)
         index = np.clip(np.floor((x - lower) / cell).astype(np.int64), 0, dims - 1)
         linear = (index[:, 0] * dims[1] + index[:, 1]) * dims[2] + index[:, 2]
