@@ -166,6 +166,7 @@ def splat_particles_to_texels(
     with_velocity: int,
     with_trail: int,
     with_slope: int,
+    steady_length: float,
     texel_fraction: wp.array(dtype=float),
     texel_fluid_fraction: wp.array2d(dtype=float),
     texel_velocity: wp.array(dtype=wp.vec3),
@@ -174,12 +175,17 @@ def splat_particles_to_texels(
     trail_end: wp.array(dtype=wp.vec3),
     trail_volume: wp.array(dtype=float),
     trail_length_max: wp.array(dtype=float),
+    texel_steady: wp.array(dtype=float),
+    texel_steady_fluid: wp.array2d(dtype=float),
 ):
     """Fluid fraction :math:`\\phi(x_t) = \\sum_j (m_j / \\rho_{0,j}) W_{poly6}(|x_t - x_j|)` at each
     texel's point x_t, split by fluid when ``per_fluid``, with the fraction-weighted velocity
     when ``with_velocity``; with ``with_trail`` each particle's piece of path since the last
     frame, its volume (0 where it marks nothing) and the longest piece, from which
-    :func:`splat_trail_slice` sweeps stains and wetness along the paths; with
+    :func:`splat_trail_slice` sweeps stains and wetness along the paths; a particle that ran
+    no further than ``steady_length`` instead adds its kernel at the distance from x_t to its
+    whole path to ``texel_steady`` (per fluid, ``texel_steady_fluid``), which every slice
+    counts; with
     ``with_slope`` the gradient of the film's thickness,
     :math:`\\nabla t(x_t) = \\sum_j (m_j / \\rho_{0,j}) d_j \\nabla W_{poly6}`, with the film depth
     d_j in simulation units (``fluid_film``), so the gradient is a slope [m/m].
@@ -213,26 +219,45 @@ def splat_particles_to_texels(
     if with_volume:
         volume = volume * float(particle_volume[p] / fluid_parcel_volume[fluid])
     v = particle_v[p]
+    start = x
+    steady = int(0)
     if with_trail:
-        start = x
         if was_in_flight == 0:
             start = previous_x[p]
         trail_start[p] = start
         trail_end[p] = x
-        trail_volume[p] = volume
-        wp.atomic_max(trail_length_max, 0, wp.length(x - start))
+        run = wp.length(x - start)
+        # a particle that ran no further than a slice's length marks every slice alike: once, here
+        if in_flight == 0 and run <= steady_length:
+            steady = 1
+            trail_volume[p] = 0.0
+        else:
+            trail_volume[p] = volume
+            wp.atomic_max(trail_length_max, 0, run)
     if in_flight != 0:
         return
-    lo = cell_of(x - wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
-    hi = cell_of(x + wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
+    if steady == 0:
+        start = x
+    lo = cell_of(wp.min(x, start) - wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
+    hi = cell_of(wp.max(x, start) + wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
     for i in range(lo[0], hi[0] + 1):
         for j in range(lo[1], hi[1] + 1):
             # the cells k = lo..hi of one (i, j) column are consecutive, and so are their texels
             row = (i * cells.dims[1] + j) * cells.dims[2]
             for t in range(cells.cell_start[row + lo[2]], cells.cell_start[row + hi[2] + 1]):
                 texel = cells.texel_x[t]
+                # the path passes at least as close as its end (which is the path without a steady trail)
+                r_path = distance_to_segment(texel, start, x)
+                if r_path >= radius or wp.dot(n, cells.texel_normal[t]) < FACING_COS:
+                    continue
+                if steady:
+                    w_path = volume * w_poly6(r_path, radius, poly6)
+                    if per_fluid:
+                        wp.atomic_add(texel_steady_fluid, t, fluid, w_path)
+                    else:
+                        wp.atomic_add(texel_steady, t, w_path)
                 r = wp.length(texel - x)
-                if r >= radius or wp.dot(n, cells.texel_normal[t]) < FACING_COS:
+                if r >= radius:
                     continue
                 # with several fluids only the per-fluid sums are added here; their totals
                 # follow in sum_fluid_shares, which saves two atomics per texel visited
@@ -606,6 +631,8 @@ def lay_stain(
 def take_trail_slice(
     texel_slice: wp.array(dtype=float),
     texel_slice_fluid: wp.array2d(dtype=float),
+    texel_steady: wp.array(dtype=float),
+    texel_steady_fluid: wp.array2d(dtype=float),
     fluid_color: wp.array(dtype=wp.vec3),
     per_fluid: int,
     with_stain: int,
@@ -614,15 +641,17 @@ def take_trail_slice(
     stain_passage: wp.array2d(dtype=float),
 ):
     """One slice of the trail taken in: the trail, the most fluid a texel saw since the last
-    frame, takes the slice's fraction (summed over the fluids with several) where it is more,
-    the stain is laid (:func:`lay_stain`), and the slice's sums are cleared for the next."""
+    frame, takes the slice's fraction (the particles that ran in it and those that held
+    steady, summed over the fluids with several) where it is more, the stain is laid
+    (:func:`lay_stain`), and the slice's sums are cleared for the next."""
     t = wp.tid()
     fraction = float(0.0)
     if per_fluid:
         for f in range(texel_slice_fluid.shape[1]):
+            texel_slice_fluid[t, f] = texel_slice_fluid[t, f] + texel_steady_fluid[t, f]
             fraction += texel_slice_fluid[t, f]
     else:
-        fraction = texel_slice[t]
+        fraction = texel_slice[t] + texel_steady[t]
     texel_trail[t] = wp.max(texel_trail[t], fraction)
     if with_stain:
         lay_stain(t, fraction, texel_slice_fluid, fluid_color, per_fluid, stain, stain_passage)
@@ -998,6 +1027,8 @@ class Baker:
         self.texel_trail = per_texel(self.with_trail, wp.float32)
         self.texel_slice = per_texel(self.with_trail, wp.float32)
         self.texel_slice_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)
+        self.texel_steady = per_texel(self.with_trail and not self.per_fluid, wp.float32)
+        self.texel_steady_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)
         self.texel_slope = per_texel(self.with_slope, wp.vec3)
         # where each particle was at the last bake; the first bake sees no motion
         self.previous_x = wp.zeros(particles.particle_count if self.with_trail else 1, dtype=wp.vec3, device=device)
@@ -1154,7 +1185,8 @@ class Baker:
                                "Simulation first (it attaches the film's arrays)")
         device = self.device
         for accumulator in (self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity, self.texel_trail,
-                            self.texel_slope, self.texel_slice, self.texel_slice_fluid, self.trail_length_max):
+                            self.texel_slope, self.texel_slice, self.texel_slice_fluid, self.texel_steady,
+                            self.texel_steady_fluid, self.trail_length_max):
             accumulator.zero_()
         if self.with_trail and self._first_bake:
             self.previous_x.assign(state.particle_x)
@@ -1171,9 +1203,10 @@ class Baker:
                     airborne, previous_airborne, int(with_airborne), state.particle_face, state.particle_bary,
                     self.particles.particle_fluid, self.surface.points, self.surface.faces, self.surface.face_normal,
                     self.fluid_volume, self.fluid_film, *self._volume_inputs(state), self.radius, self._poly6, int(self.per_fluid),
-                    int(self.with_velocity), int(self.with_trail), int(self.with_slope)],
+                    int(self.with_velocity), int(self.with_trail), int(self.with_slope), TRAIL_SLICE_LENGTH * self.radius],
             outputs=[self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity, self.texel_slope,
-                     self.trail_start, self.trail_end, self.trail_volume, self.trail_length_max],
+                     self.trail_start, self.trail_end, self.trail_volume, self.trail_length_max, self.texel_steady,
+                     self.texel_steady_fluid],
             device=device,
         )
         if self.film is not None:
@@ -1207,7 +1240,8 @@ class Baker:
         fluids) into the trail and the stain, and clears it; see :func:`take_trail_slice`."""
         stand_in = self.texel_slice_fluid
         wp.launch(take_trail_slice, dim=self.texel_count,
-                  inputs=[self.texel_slice, self.texel_slice_fluid, self.fluid_color, int(self.per_fluid),
+                  inputs=[self.texel_slice, self.texel_slice_fluid, self.texel_steady, self.texel_steady_fluid,
+                          self.fluid_color, int(self.per_fluid),
                           int(self.stain is not None)],
                   outputs=[self.texel_trail, self.stain if self.stain is not None else self._no_stain,
                            self.stain_passage if self.stain_passage is not None else stand_in],
