@@ -29,7 +29,8 @@ t(x) = sum_j V_j W(|x - x_j|) = sum_f d_f phi_f(x), with phi_f the fluid fractio
 use, so it integrates to the volume over the surface (W integrates to 1 in 2D) and is d_f inside
 a film at rest; the residue a drying film leaves (issue 17) adds to it per texel. The normal
 map's slope is the exact gradient of the same sum, grad t = sum_j V_j grad W, which, unlike
-differences between texels, is the same on both sides of a UV seam.
+differences between texels, is the same on both sides of a UV seam; the residue's slope is
+taken the same way, from the residue smoothed over the footprint (:func:`splat_residue_slope`).
 """
 
 from __future__ import annotations
@@ -55,6 +56,17 @@ from flowtex.uv import uv_metrics
 
 # The texel cells are coarsened beyond this many (64 MiB of cell starts).
 MAX_TEXEL_CELLS = 1 << 24
+# The trail sweeps the time between two frames in slices in which the longest path runs at most
+# this many smoothing lengths d: a sheet's fraction then reads phi (1 + (32/35)(4/pi) d) = 1.29 phi
+# at most over an instant's (each particle's kernel drawn along d of path; the coverage is full
+# from 0.6 anyway), and a lone particle's exactly its kernel at its closest pass. No more slices
+# than the cap, whatever the fluid's speed.
+TRAIL_SLICE_LENGTH = 0.25
+TRAIL_SLICES_MAX = 16
+# The normal map takes the residue's slope from blocks of texels at most this many smoothing
+# lengths across, each a sample of the residue's volume: eight or more samples over a kernel's
+# radius integrate its gradient closely, for far fewer terms than one per texel.
+RESIDUE_BLOCK_LENGTH = 0.125
 # Coverage is the SPH estimate of the fluid fraction (1 inside the fluid, 0 outside); alpha
 # rises smoothly between these fractions, so a lone particle leaves a faint mark and a film a
 # solid one with a soft edge about one smoothing length wide.
@@ -109,28 +121,6 @@ def distance_to_segment(x: wp.vec3, a: wp.vec3, b: wp.vec3):
 
 
 @wp.func
-def owns_trail_point(x: wp.vec3, start: wp.vec3, end: wp.vec3, heading: wp.vec3):
-    """Whether the piece of path from ``start`` to ``end`` (this frame's) lays its trail at ``x``,
-    given ``heading``, the unit direction of the piece before it (zero if none).
-
-    The pieces of a path tile its swept band once each, so a texel the path passes once is
-    marked once: the stain's colour blend is not applied twice where two frames' pieces meet
-    (which left a bead a frame along every trail). A piece owns its slab, the points whose
-    projection falls in [start, end), and at a turn the wedge beyond the last piece's slab
-    behind its own start, which neither slab reaches. A piece of no length (a particle at rest,
-    or the first frame) owns its whole disc. The caller has checked the distance to the piece.
-    """
-    piece = end - start
-    length_sq = wp.dot(piece, piece)
-    if length_sq <= 0.0:
-        return True
-    along = wp.dot(x - start, piece)
-    if along >= 0.0:
-        return along < length_sq
-    return wp.dot(x - start, heading) >= 0.0
-
-
-@wp.func
 def cell_of(x: wp.vec3, origin: wp.vec3, inv_cell: float, dims: wp.vec3i):
     c = (x - origin) * inv_cell
     return wp.vec3i(wp.clamp(int(wp.floor(c[0])), 0, dims[0] - 1), wp.clamp(int(wp.floor(c[1])), 0, dims[1] - 1),
@@ -156,7 +146,6 @@ def splat_particles_to_texels(
     particle_x: wp.array(dtype=wp.vec3),
     previous_x: wp.array(dtype=wp.vec3),
     particle_v: wp.array(dtype=wp.vec3),
-    previous_heading: wp.array(dtype=wp.vec3),
     particle_airborne: wp.array(dtype=wp.int32),
     previous_airborne: wp.array(dtype=wp.int32),
     with_airborne: int,
@@ -177,19 +166,26 @@ def splat_particles_to_texels(
     with_velocity: int,
     with_trail: int,
     with_slope: int,
+    steady_length: float,
     texel_fraction: wp.array(dtype=float),
     texel_fluid_fraction: wp.array2d(dtype=float),
     texel_velocity: wp.array(dtype=wp.vec3),
-    texel_trail: wp.array(dtype=float),
-    texel_trail_fluid: wp.array2d(dtype=float),
     texel_slope: wp.array(dtype=wp.vec3),
+    trail_start: wp.array(dtype=wp.vec3),
+    trail_end: wp.array(dtype=wp.vec3),
+    trail_volume: wp.array(dtype=float),
+    trail_length_max: wp.array(dtype=float),
+    texel_steady: wp.array(dtype=float),
+    texel_steady_fluid: wp.array2d(dtype=float),
 ):
     """Fluid fraction :math:`\\phi(x_t) = \\sum_j (m_j / \\rho_{0,j}) W_{poly6}(|x_t - x_j|)` at each
     texel's point x_t, split by fluid when ``per_fluid``, with the fraction-weighted velocity
-    when ``with_velocity``; with ``with_trail`` also the same sum over the distance from x_t to
-    each particle's path since the last frame, so stains and wetness have no gaps where a
-    particle moved more than h in a frame, each texel taken from the one piece of the path that
-    owns it (:func:`owns_trail_point`), so they have no beads where the pieces meet either; with
+    when ``with_velocity``; with ``with_trail`` each particle's piece of path since the last
+    frame, its volume (0 where it marks nothing) and the longest piece, from which
+    :func:`splat_trail_slice` sweeps stains and wetness along the paths; a particle that ran
+    no further than ``steady_length`` instead adds its kernel at the distance from x_t to its
+    whole path to ``texel_steady`` (per fluid, ``texel_steady_fluid``), which every slice
+    counts; with
     ``with_slope`` the gradient of the film's thickness,
     :math:`\\nabla t(x_t) = \\sum_j (m_j / \\rho_{0,j}) d_j \\nabla W_{poly6}`, with the film depth
     d_j in simulation units (``fluid_film``), so the gradient is a slope [m/m].
@@ -200,8 +196,8 @@ def splat_particles_to_texels(
     by the share of its volume it still carries.
 
     The sum runs from the particles' side: texel points never move, so they are sorted into a
-    dense grid of cells once, and each particle visits the cells of the box around its path
-    (tighter than a sphere around it) and adds itself to the texels within reach.
+    dense grid of cells once, and each particle visits the cells of the box around it (tighter
+    than a sphere around it) and adds itself to the texels within reach.
     """
     p = wp.tid()
     x = particle_x[p]
@@ -212,6 +208,8 @@ def splat_particles_to_texels(
         in_flight = particle_airborne[p]
         was_in_flight = previous_airborne[p]
     if in_flight != 0:
+        if with_trail:
+            trail_volume[p] = 0.0
         if was_in_flight != 0 or with_trail == 0:
             return
         x = point_on_face(points, faces[particle_face[p]], particle_bary[p])
@@ -222,11 +220,24 @@ def splat_particles_to_texels(
         volume = volume * float(particle_volume[p] / fluid_parcel_volume[fluid])
     v = particle_v[p]
     start = x
-    heading = wp.vec3(0.0)
+    steady = int(0)
     if with_trail:
-        heading = previous_heading[p]
         if was_in_flight == 0:
             start = previous_x[p]
+        trail_start[p] = start
+        trail_end[p] = x
+        run = wp.length(x - start)
+        # a particle that ran no further than a slice's length marks every slice alike: once, here
+        if in_flight == 0 and run <= steady_length:
+            steady = 1
+            trail_volume[p] = 0.0
+        else:
+            trail_volume[p] = volume
+            wp.atomic_max(trail_length_max, 0, run)
+    if in_flight != 0:
+        return
+    if steady == 0:
+        start = x
     lo = cell_of(wp.min(x, start) - wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
     hi = cell_of(wp.max(x, start) + wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
     for i in range(lo[0], hi[0] + 1):
@@ -235,74 +246,190 @@ def splat_particles_to_texels(
             row = (i * cells.dims[1] + j) * cells.dims[2]
             for t in range(cells.cell_start[row + lo[2]], cells.cell_start[row + hi[2] + 1]):
                 texel = cells.texel_x[t]
-                # the path passes at least as close as its end: out of the path's reach is out of both
+                # the path passes at least as close as its end (which is the path without a steady trail)
                 r_path = distance_to_segment(texel, start, x)
                 if r_path >= radius or wp.dot(n, cells.texel_normal[t]) < FACING_COS:
                     continue
-                r = wp.length(texel - x)
-                # with several fluids only the per-fluid sums are added here; their totals
-                # follow in sum_fluid_shares, which saves two atomics per texel visited
-                if r < radius and in_flight == 0:
-                    w = volume * w_poly6(r, radius, poly6)
-                    if per_fluid:
-                        wp.atomic_add(texel_fluid_fraction, t, fluid, w)
-                    else:
-                        wp.atomic_add(texel_fraction, t, w)
-                    if with_velocity:
-                        wp.atomic_add(texel_velocity, t, w * v)
-                    if with_slope:
-                        slope = grad_w_poly6(texel - x, r, radius, poly6)
-                        wp.atomic_add(texel_slope, t, (volume * fluid_film[fluid]) * slope)
-                if with_trail and owns_trail_point(texel, start, x, heading):
+                if steady:
                     w_path = volume * w_poly6(r_path, radius, poly6)
                     if per_fluid:
-                        wp.atomic_add(texel_trail_fluid, t, fluid, w_path)
+                        wp.atomic_add(texel_steady_fluid, t, fluid, w_path)
                     else:
-                        wp.atomic_add(texel_trail, t, w_path)
+                        wp.atomic_add(texel_steady, t, w_path)
+                r = wp.length(texel - x)
+                if r >= radius:
+                    continue
+                # with several fluids only the per-fluid sums are added here; their totals
+                # follow in sum_fluid_shares, which saves two atomics per texel visited
+                w = volume * w_poly6(r, radius, poly6)
+                if per_fluid:
+                    wp.atomic_add(texel_fluid_fraction, t, fluid, w)
+                else:
+                    wp.atomic_add(texel_fraction, t, w)
+                if with_velocity:
+                    wp.atomic_add(texel_velocity, t, w * v)
+                if with_slope:
+                    slope = grad_w_poly6(texel - x, r, radius, poly6)
+                    wp.atomic_add(texel_slope, t, (volume * fluid_film[fluid]) * slope)
+
+
+@wp.kernel
+def gather_residue_blocks(residue_thickness: wp.array(dtype=float), texel_area: wp.array(dtype=float),
+                          texel_block: wp.array(dtype=wp.int32), texel_x: wp.array(dtype=wp.vec3),
+                          block_volume: wp.array(dtype=float), block_moment: wp.array(dtype=wp.vec3)):
+    """The residue's volume per block of texels, V_b = sum of t_k a_k over the block's texels
+    [m x area], and its first moment, sum of t_k a_k x_k."""
+    k = wp.tid()
+    volume = residue_thickness[k] * texel_area[k]
+    if volume > 0.0:
+        wp.atomic_add(block_volume, texel_block[k], volume)
+        wp.atomic_add(block_moment, texel_block[k], volume * texel_x[k])
+
+
+@wp.func
+def add_block_slope(cells: TexelCellsArrays, volume: float, x: wp.vec3, n: wp.vec3, radius: float, poly6: float,
+                    texel_slope: wp.array(dtype=wp.vec3)):
+    """Adds V grad W(x_t - x) to the texels within reach of x facing as n."""
+    lo = cell_of(x - wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
+    hi = cell_of(x + wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
+    for i in range(lo[0], hi[0] + 1):
+        for j in range(lo[1], hi[1] + 1):
+            row = (i * cells.dims[1] + j) * cells.dims[2]
+            for t in range(cells.cell_start[row + lo[2]], cells.cell_start[row + hi[2] + 1]):
+                offset = cells.texel_x[t] - x
+                r = wp.length(offset)
+                if r < radius and wp.dot(n, cells.texel_normal[t]) >= FACING_COS:
+                    wp.atomic_add(texel_slope, t, volume * grad_w_poly6(offset, r, radius, poly6))
+
+
+@wp.kernel
+def splat_residue_slope(
+    cells: TexelCellsArrays,
+    block_volume: wp.array(dtype=float),
+    block_moment: wp.array(dtype=wp.vec3),
+    block_texel: wp.array(dtype=wp.int32),
+    radius: float,
+    poly6: float,
+    meters_per_unit: float,
+    laid_volume: wp.array(dtype=float),
+    laid_moment: wp.array(dtype=wp.vec3),
+    residue_slope: wp.array(dtype=wp.vec3),
+):
+    """The slope of the residue smoothed over a particle's footprint,
+    :math:`\\nabla R(x_t) = \\sum_b V_b \\nabla W_{poly6}(x_t - x_b)`, the residue R(x) =
+    sum_b V_b W(|x - x_b|) taken as SPH takes the fluid, each block b of texels a sample of
+    volume V_b (its texels' residue thickness times area) at its centroid x_b (so a residue that
+    varies linearly over a block is integrated exactly), facing as the block's middle texel; in
+    3D, so the slope is the same on both sides of a UV seam, and in m/m (V_b in m x simulation
+    area, W's gradient per simulation length cubed, over the metres per simulation unit).
+    The sum is linear in the residue, which changes only where fluid runs: ``residue_slope``
+    keeps it from frame to frame, and a block whose volume or moment changed since it was
+    last laid (``laid_volume``, ``laid_moment``) takes its old term out and puts its new one in."""
+    b = wp.tid()
+    volume = block_volume[b]
+    moment = block_moment[b]
+    if volume == laid_volume[b] and wp.length_sq(moment - laid_moment[b]) == 0.0:
+        return
+    n = cells.texel_normal[block_texel[b]]
+    if laid_volume[b] > 0.0:
+        add_block_slope(cells, -laid_volume[b] / meters_per_unit, laid_moment[b] / laid_volume[b], n, radius, poly6,
+                        residue_slope)
+    if volume > 0.0:
+        add_block_slope(cells, volume / meters_per_unit, moment / volume, n, radius, poly6, residue_slope)
+    laid_volume[b] = volume
+    laid_moment[b] = moment
+
+
+@wp.kernel
+def count_changed_blocks(block_volume: wp.array(dtype=float), block_moment: wp.array(dtype=wp.vec3),
+                         laid_volume: wp.array(dtype=float), laid_moment: wp.array(dtype=wp.vec3),
+                         changed: wp.array(dtype=wp.int32)):
+    """How many blocks' residue changed since it was last laid into the residue's slope."""
+    b = wp.tid()
+    if block_volume[b] != laid_volume[b] or wp.length_sq(block_moment[b] - laid_moment[b]) > 0.0:
+        wp.atomic_add(changed, 0, 1)
+
+
+@wp.kernel
+def add_slopes(residue_slope: wp.array(dtype=wp.vec3), texel_slope: wp.array(dtype=wp.vec3)):
+    """The film's slope: the fluid's and the residue's."""
+    t = wp.tid()
+    texel_slope[t] = texel_slope[t] + residue_slope[t]
+
+
+@wp.kernel
+def splat_trail_slice(
+    cells: TexelCellsArrays,
+    trail_start: wp.array(dtype=wp.vec3),
+    trail_end: wp.array(dtype=wp.vec3),
+    trail_volume: wp.array(dtype=float),
+    particle_face: wp.array(dtype=wp.int32),
+    particle_fluid: wp.array(dtype=wp.int32),
+    face_normal: wp.array(dtype=wp.vec3),
+    slice_start: float,
+    slice_end: float,
+    radius: float,
+    poly6: float,
+    per_fluid: int,
+    texel_slice: wp.array(dtype=float),
+    texel_slice_fluid: wp.array2d(dtype=float),
+):
+    """The fluid fraction a texel saw in one slice of the time from the last frame to this one,
+    from ``slice_start`` to ``slice_end`` of the way (each particle on the straight line
+    between where it was and where it is): :math:`\\sum_j (m_j / \\rho_{0,j}) W_{poly6}(d_j)`,
+    d_j the distance from x_t to the piece of path particle j ran in the slice; per fluid when
+    ``per_fluid``. For a lone particle the largest over the slices is its kernel at its closest
+    pass, exactly; where many particles pass, the slices (at most TRAIL_SLICE_LENGTH h of path)
+    keep the sum near the fraction at any one instant."""
+    p = wp.tid()
+    volume = trail_volume[p]
+    if volume <= 0.0:
+        return
+    path = trail_end[p] - trail_start[p]
+    a = trail_start[p] + slice_start * path
+    b = trail_start[p] + slice_end * path
+    n = face_normal[particle_face[p]]
+    lo = cell_of(wp.min(a, b) - wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
+    hi = cell_of(wp.max(a, b) + wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
+    for i in range(lo[0], hi[0] + 1):
+        for j in range(lo[1], hi[1] + 1):
+            row = (i * cells.dims[1] + j) * cells.dims[2]
+            for t in range(cells.cell_start[row + lo[2]], cells.cell_start[row + hi[2] + 1]):
+                r = distance_to_segment(cells.texel_x[t], a, b)
+                if r < radius and wp.dot(n, cells.texel_normal[t]) >= FACING_COS:
+                    w = volume * w_poly6(r, radius, poly6)
+                    if per_fluid:
+                        wp.atomic_add(texel_slice_fluid, t, particle_fluid[p], w)
+                    else:
+                        wp.atomic_add(texel_slice, t, w)
 
 
 @wp.kernel
 def advance_trail_starts(particle_x: wp.array(dtype=wp.vec3), particle_airborne: wp.array(dtype=wp.int32),
                          with_airborne: int, previous_x: wp.array(dtype=wp.vec3),
-                         previous_heading: wp.array(dtype=wp.vec3), previous_airborne: wp.array(dtype=wp.int32)):
-    """The next frame's trail starts where each particle is now, heading the way its last piece
-    of path went (kept through a frame at rest; none after a flight)."""
+                         previous_airborne: wp.array(dtype=wp.int32)):
+    """The next frame's trail starts where each particle is now."""
     p = wp.tid()
-    piece = particle_x[p] - previous_x[p]
     if with_airborne:
         previous_airborne[p] = particle_airborne[p]
-        if particle_airborne[p] != 0:
-            piece = wp.vec3(0.0)
-            previous_heading[p] = wp.vec3(0.0)
-    if wp.length(piece) > 0.0:
-        previous_heading[p] = wp.normalize(piece)
     previous_x[p] = particle_x[p]
 
 
 @wp.kernel
-def sum_fluid_shares(
-    texel_fluid_fraction: wp.array2d(dtype=float),
-    texel_trail_fluid: wp.array2d(dtype=float),
-    with_trail: int,
-    texel_fraction: wp.array(dtype=float),
-    texel_trail: wp.array(dtype=float),
-):
-    """Each texel's fluid fraction (and trail) over all fluids, from the per-fluid sums."""
+def sum_fluid_shares(texel_fluid_fraction: wp.array2d(dtype=float), texel_fraction: wp.array(dtype=float)):
+    """Each texel's fluid fraction over all fluids (of a frame, or of a trail's slice), from the
+    per-fluid sums."""
     t = wp.tid()
     fraction = float(0.0)
-    trail = float(0.0)
     for f in range(texel_fluid_fraction.shape[1]):
         fraction += texel_fluid_fraction[t, f]
-        if with_trail:
-            trail += texel_trail_fluid[t, f]
     texel_fraction[t] = fraction
-    if with_trail:
-        texel_trail[t] = trail
 
 
 @dataclass(frozen=True, eq=False)
 class TexelCells:
-    """Covered texels sorted into a dense grid of cells about half a smoothing length wide.
+    """Covered texels sorted into a dense grid of cells about a quarter of a smoothing length wide
+    (the box around a particle's disc or a slice of its path then holds few texels beyond its reach).
 
     Attributes:
         covered: Flat image index of each baker texel, in cell order, shape (K,), int64 (host).
@@ -328,7 +455,7 @@ class TexelCells:
         x = texel_x.numpy().astype(np.float64)
         lower, upper = surface.bounds
         extent = np.maximum(upper - lower, 1e-12 * surface.stats.diagonal)
-        cell = max(0.5 * radius, float(np.prod(extent) / MAX_TEXEL_CELLS) ** (1.0 / 3.0))
+        cell = max(0.25 * radius, float(np.prod(extent) / MAX_TEXEL_CELLS) ** (1.0 / 3.0))
         dims = np.maximum(1, np.ceil(extent / cell).astype(np.int64) + 1)
         index = np.clip(np.floor((x - lower) / cell).astype(np.int64), 0, dims - 1)
         linear = (index[:, 0] * dims[1] + index[:, 1]) * dims[2] + index[:, 2]
@@ -402,44 +529,137 @@ def mixed_dye(fluid_fraction: wp.array2d(dtype=float), t: int, fluid_color: wp.a
     return dye
 
 
+@wp.func
+def paint_coverage(fraction: float, residue_wet: wp.array(dtype=float), with_film: int, t: int):
+    """How much paint covers texel ``t`` now, the colour maps' alpha: the coverage of the fluid
+    standing there, and with a film (flowtex/film.py) at least the opacity of the wet residue
+    the fluid left, which is paint lying on the surface as much as the fluid is (a running
+    parcel thins as it lays its film, so its own fraction alone leaves holes and specks where
+    the film is continuous); dried residue and absorbed fluid are the stain's alone."""
+    alpha = coverage(fraction)
+    if with_film:
+        alpha = wp.max(alpha, residue_wet[t])
+    return alpha
+
+
+@wp.func
+def wet_dye(texel_fluid_fraction: wp.array2d(dtype=float), texel_fraction: wp.array(dtype=float),
+            fluid_color: wp.array(dtype=wp.vec3), per_fluid: int, residue_fluid: wp.array(dtype=wp.int32),
+            with_film: int, t: int):
+    """Linear RGB of the paint on texel ``t``: the standing fluids' mixed dye where they cover
+    it, else the colour of the fluid that left the residue (with a film; the first fluid's without)."""
+    if texel_fraction[t] > COVERAGE_START:
+        return mixed_dye(texel_fluid_fraction, t, fluid_color, per_fluid)
+    if with_film:
+        return fluid_color[residue_fluid[t]]
+    return fluid_color[0]
+
+
 @wp.kernel(module=COMPOSE_MODULE)
 def remember_dye(
     texel_fraction: wp.array(dtype=float),
     texel_fluid_fraction: wp.array2d(dtype=float),
     fluid_color: wp.array(dtype=wp.vec3),
+    residue_wet: wp.array(dtype=float),
+    residue_fluid: wp.array(dtype=wp.int32),
+    with_film: int,
     srgb8_of_linear12: wp.array(dtype=wp.uint8),
     texel_dye8: wp.array(dtype=wp.uint32),
 ):
-    """The dye of the last frame that covered each texel, as sRGB bytes with alpha 0: the colour
-    map keeps it under zero alpha once the fluid has gone, so filtering blends towards the dye
-    rather than black."""
+    """The dye of the last frame that covered each texel with paint (:func:`paint_coverage`),
+    as sRGB bytes with alpha 0: the colour map keeps it under zero alpha once the paint has
+    gone, so filtering blends towards the dye rather than black."""
     t = wp.tid()
-    if texel_fraction[t] > COVERAGE_START:
-        texel_dye8[t] = srgba8(srgb8_of_linear12, mixed_dye(texel_fluid_fraction, t, fluid_color, 1), wp.uint32(0))
+    if texel_fraction[t] > COVERAGE_START or paint_coverage(texel_fraction[t], residue_wet, with_film, t) > 0.0:
+        dye = wet_dye(texel_fluid_fraction, texel_fraction, fluid_color, 1, residue_fluid, with_film, t)
+        texel_dye8[t] = srgba8(srgb8_of_linear12, dye, wp.uint32(0))
 
 
-@wp.kernel(module=COMPOSE_MODULE)
-def accumulate_stain(
-    texel_trail: wp.array(dtype=float),
-    texel_trail_fluid: wp.array2d(dtype=float),
+@wp.func
+def lay_stain(
+    t: int,
+    fraction: float,
+    texel_slice_fluid: wp.array2d(dtype=float),
     fluid_color: wp.array(dtype=wp.vec3),
     per_fluid: int,
     stain: wp.array(dtype=wp.vec4),
+    stain_passage: wp.array2d(dtype=float),
 ):
-    """Stain, linear RGB and alpha: where the fluid's path covers a texel with alpha a, its colour
-    moves towards the passing dye, rgb <- rgb (1 - a) + dye a, and alpha keeps its maximum. The
-    first dye a texel gets is its colour (there is no colour under it to blend with, and a blend
-    with the zero it starts at would darken faint marks towards black)."""
-    t = wp.tid()
-    trail = texel_trail[t]
-    if trail > COVERAGE_START:
-        blend = coverage(trail)
-        dye = mixed_dye(texel_trail_fluid, t, fluid_color, per_fluid)
+    """Stain of texel ``t``, linear RGB and alpha, after one slice of a trail
+    (:func:`splat_trail_slice`) in which it saw the fluid fraction ``fraction``: fluid passing over a texel lays its dye over the colour
+    the texel had, as far as it covers it, and alpha keeps its maximum. Each fluid f covers
+    a_f = a phi_f / phi of the texel (a the slice's coverage, phi_f / phi the fluid's share) and
+    lays only what it covers beyond the most it covered since the passage began, A_f
+    (``stain_passage``; a passage lasts while slices follow each other with the fraction above
+    the coverage's start): rgb <- rgb (1 - sum_f b_f) + sum_f b_f dye_f with the layer
+    b_f = (a_f - A_f) / (1 - A_f) where a_f > A_f (over a layer of the dye covering A_f, it makes
+    the dye cover a_f), then A_f <- a_f. Fluid that takes several slices or frames to pass a
+    texel lays its dye once, at its strongest, not once a frame (which left a bead at every
+    frame's junction along a trail), while another fluid coming over it lays its own. The first
+    dye a texel gets is its colour (there is no colour under it to blend with, and a blend with
+    the zero it starts at would darken faint marks towards black); one fluid's stain is its dye."""
+    if fraction > COVERAGE_START:
+        blend = coverage(fraction)
         old = stain[t]
-        rgb = dye
-        if old[3] > 0.0:
-            rgb = wp.vec3(old[0], old[1], old[2]) * (1.0 - blend) + dye * blend
+        rgb = fluid_color[0]
+        if per_fluid:
+            laid = float(0.0)
+            paint = wp.vec3(0.0)
+            for f in range(fluid_color.shape[0]):
+                cover = blend * texel_slice_fluid[t, f] / fraction
+                reach = stain_passage[t, f]
+                if cover > reach:
+                    layer = (cover - reach) / (1.0 - reach)
+                    paint += layer * fluid_color[f]
+                    laid += layer
+                    stain_passage[t, f] = cover
+            if laid > 1.0:
+                paint = paint / laid
+                laid = 1.0
+            rgb = wp.vec3(old[0], old[1], old[2])
+            if old[3] <= 0.0 and laid > 0.0:
+                rgb = paint / laid
+            elif laid > 0.0:
+                rgb = rgb * (1.0 - laid) + paint
         stain[t] = wp.vec4(rgb[0], rgb[1], rgb[2], wp.max(old[3], blend))
+    elif per_fluid:
+        for f in range(fluid_color.shape[0]):
+            stain_passage[t, f] = 0.0
+
+
+@wp.kernel(module=COMPOSE_MODULE)
+def take_trail_slice(
+    texel_slice: wp.array(dtype=float),
+    texel_slice_fluid: wp.array2d(dtype=float),
+    texel_steady: wp.array(dtype=float),
+    texel_steady_fluid: wp.array2d(dtype=float),
+    fluid_color: wp.array(dtype=wp.vec3),
+    per_fluid: int,
+    with_stain: int,
+    texel_trail: wp.array(dtype=float),
+    stain: wp.array(dtype=wp.vec4),
+    stain_passage: wp.array2d(dtype=float),
+):
+    """One slice of the trail taken in: the trail, the most fluid a texel saw since the last
+    frame, takes the slice's fraction (the particles that ran in it and those that held
+    steady, summed over the fluids with several) where it is more, the stain is laid
+    (:func:`lay_stain`), and the slice's sums are cleared for the next."""
+    t = wp.tid()
+    fraction = float(0.0)
+    if per_fluid:
+        for f in range(texel_slice_fluid.shape[1]):
+            texel_slice_fluid[t, f] = texel_slice_fluid[t, f] + texel_steady_fluid[t, f]
+            fraction += texel_slice_fluid[t, f]
+    else:
+        fraction = texel_slice[t] + texel_steady[t]
+    texel_trail[t] = wp.max(texel_trail[t], fraction)
+    if with_stain:
+        lay_stain(t, fraction, texel_slice_fluid, fluid_color, per_fluid, stain, stain_passage)
+    if per_fluid:
+        for f in range(texel_slice_fluid.shape[1]):
+            texel_slice_fluid[t, f] = 0.0
+    else:
+        texel_slice[t] = 0.0
 
 
 @wp.kernel(module=COMPOSE_MODULE)
@@ -463,20 +683,21 @@ def compose_color_image(
     texel_fraction: wp.array(dtype=float),
     texel_dye8: wp.array(dtype=wp.uint32),
     per_fluid: int,
+    residue_wet: wp.array(dtype=float),
+    with_film: int,
     clear: wp.uint32,
     image: wp.array(dtype=wp.uint32),
 ):
-    """Colour map, RGBA: the dye in sRGB, alpha = coverage; one fluid's dye, and the background
-    beyond the padding, are ``clear``: the first fluid's colour with zero alpha."""
+    """Colour map, RGBA: the dye in sRGB, alpha the paint's coverage (:func:`paint_coverage`); one
+    fluid's dye, and the background beyond the padding, are ``clear``: the first fluid's colour
+    with zero alpha."""
     i = wp.tid()
     s = image_source[i]
     value = clear
     if s >= 0:
         if per_fluid:
             value = texel_dye8[s]
-        fraction = texel_fraction[s]
-        if fraction > COVERAGE_START:
-            value = value | (unit_to_8bit(coverage(fraction)) << wp.uint32(24))
+        value = value | (unit_to_8bit(paint_coverage(texel_fraction[s], residue_wet, with_film, s)) << wp.uint32(24))
     image[i] = value
 
 
@@ -570,22 +791,24 @@ def compose_composite_image(
     texel_fluid_fraction: wp.array2d(dtype=float),
     fluid_color: wp.array(dtype=wp.vec3),
     per_fluid: int,
+    residue_wet: wp.array(dtype=float),
+    residue_fluid: wp.array(dtype=wp.int32),
+    with_film: int,
     base_color: wp.array(dtype=wp.vec3),
     base_color8: wp.array(dtype=wp.uint32),
     srgb8_of_linear12: wp.array(dtype=wp.uint8),
     image: wp.array2d(dtype=wp.uint8),
 ):
-    """Composite map, RGB in sRGB: dye over the asset's base colour (linear, and as sRGB bytes
-    where no fluid is), mixed in linear light by the coverage a, dye a + base (1 - a); black
-    beyond the padding."""
+    """Composite map, RGB in sRGB: the paint (:func:`wet_dye`) over the asset's base colour
+    (linear, and as sRGB bytes where no paint is), mixed in linear light by the paint's coverage
+    a (:func:`paint_coverage`), dye a + base (1 - a); black beyond the padding."""
     i = wp.tid()
     s = image_source[i]
     rgb = wp.uint32(0)
     if s >= 0:
-        fraction = texel_fraction[s]
-        if fraction > COVERAGE_START:
-            alpha = coverage(fraction)
-            dye = mixed_dye(texel_fluid_fraction, s, fluid_color, per_fluid)
+        alpha = paint_coverage(texel_fraction[s], residue_wet, with_film, s)
+        if alpha > 0.0:
+            dye = wet_dye(texel_fluid_fraction, texel_fraction, fluid_color, per_fluid, residue_fluid, with_film, s)
             rgb = srgba8(srgb8_of_linear12, dye * alpha + base_color[s] * (1.0 - alpha), wp.uint32(0))
         else:
             rgb = base_color8[s]
@@ -736,8 +959,8 @@ class Baker:
             uint32, with several fluids and "color"; a one-element stand-in otherwise.
         residue_thickness: The residue's film [m], shape (K,), float32, which the thickness and
             height maps add to the fluid's; None where the scene has no film pass (flowtex/film.py,
-            whose :class:`~flowtex.film.FilmMaps` fills it each gather; the normal map does not
-            see its slope yet).
+            whose :class:`~flowtex.film.FilmMaps` fills it each gather; the normal map adds its
+            slope, see :func:`splat_residue_slope`).
         film: The film's maps (residue, its wetness and the stain it leaves), or None.
         height_scale: The thickness [m] that height 1 stands for.
         map_files: How each map is written (format, depth, metadata), by map name.
@@ -802,11 +1025,18 @@ class Baker:
         self.texel_fluid_fraction = per_texel(self.per_fluid, wp.float32, fluids)
         self.texel_velocity = per_texel(self.with_velocity, wp.vec3)
         self.texel_trail = per_texel(self.with_trail, wp.float32)
-        self.texel_trail_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)
+        self.texel_slice = per_texel(self.with_trail, wp.float32)
+        self.texel_slice_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)
+        self.texel_steady = per_texel(self.with_trail and not self.per_fluid, wp.float32)
+        self.texel_steady_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)
         self.texel_slope = per_texel(self.with_slope, wp.vec3)
         # where each particle was at the last bake; the first bake sees no motion
         self.previous_x = wp.zeros(particles.particle_count if self.with_trail else 1, dtype=wp.vec3, device=device)
-        self.previous_heading = wp.zeros_like(self.previous_x)
+        # each particle's piece of path this frame, and its volume (0: it marks nothing), see gather
+        self.trail_start = wp.zeros_like(self.previous_x)
+        self.trail_end = wp.zeros_like(self.previous_x)
+        self.trail_volume = wp.zeros(len(self.previous_x), dtype=wp.float32, device=device)
+        self.trail_length_max = wp.zeros(1, dtype=wp.float32, device=device)
         # each particle's phase at the last bake, where the scene drips (see gather)
         self.previous_airborne: wp.array | None = None
         self._first_bake = True
@@ -818,6 +1048,11 @@ class Baker:
         self.texel_dye8 = wp.full(self.texel_count if "color" in self.maps and self.per_fluid else 1,
                                   value=self.clear, dtype=wp.uint32, device=device)
         self.stain = per_texel(True, wp.vec4) if "stain" in self.maps else None
+        # the most each fluid covered each texel since its passage began (see lay_stain)
+        self.stain_passage = per_texel(self.per_fluid, wp.float32, fluids) if "stain" in self.maps else None
+        self._no_stain = wp.zeros(1, dtype=wp.vec4, device=device)
+        self._no_stain_opacity = wp.zeros(1, dtype=wp.float32, device=device)
+        self._no_residue_fluid = wp.zeros(1, dtype=wp.int32, device=device)
         self.wetness = per_texel(True, wp.float32) if {"wetness", "roughness"} & set(self.maps) else None
 
         # static inputs of single maps
@@ -849,6 +1084,11 @@ class Baker:
         if scene.uses_film():
             self.film = FilmMaps(particles, scene, covered, self.texel_area * particles.meters_per_simulation_unit**2)
             self.residue_thickness = self.film.residue_thickness
+        # the residue's samples for the normal map's slope (see splat_residue_slope)
+        self.residue_blocks = None
+        if self.film is not None and self.with_slope:
+            self.residue_blocks = self._residue_blocks(covered, texel_map.width)
+            self._changed_blocks = wp.zeros(1, dtype=wp.int32, device=device)
 
         self.image_slots = image_slots(self.maps, texel_map.width, texel_map.height, fluids)
         last = self.image_slots[self.maps[-1]]
@@ -856,12 +1096,60 @@ class Baker:
         self._device_buffer: wp.array | None = None
         self.passes = ["gather"] + [m for m in self.maps if m != "color"]
 
+    def _residue_blocks(self, covered: np.ndarray, width: int) -> tuple[wp.array, ...]:
+        """Square blocks of texels of the image, each a sample of the residue's volume:
+        (texel_block, the block of each baker texel, shape (K,); block_texel, the covered texel
+        nearest each block's covered texels' centre, whose normal the block faces by, shape (B,);
+        the texel areas [simulation units^2], shape (K,); the blocks' volumes and moments, and
+        those last laid into the residue's slope, shape (B,); the residue's slope, shape (K,)),
+        on the device."""
+        side = max(1, int(RESIDUE_BLOCK_LENGTH * self.radius / np.median(np.sqrt(self.texel_area))))
+        row, col = np.divmod(covered, width)
+        _, block = np.unique((row // side) * (width // side + 1) + col // side, return_inverse=True)
+        counts = np.bincount(block)
+        centre_row, centre_col = np.bincount(block, row) / counts, np.bincount(block, col) / counts
+        away = (row - centre_row[block]) ** 2 + (col - centre_col[block]) ** 2
+        nearest = np.lexsort((away, block))
+        first = nearest[np.searchsorted(block[nearest], np.arange(len(counts)))]
+        device = self.device
+        return (wp.array(block.astype(np.int32), dtype=wp.int32, device=device),
+                wp.array(first.astype(np.int32), dtype=wp.int32, device=device),
+                wp.array(self.texel_area.astype(np.float32), dtype=wp.float32, device=device),
+                wp.zeros(len(first), dtype=wp.float32, device=device), wp.zeros(len(first), dtype=wp.vec3, device=device),
+                wp.zeros(len(first), dtype=wp.float32, device=device), wp.zeros(len(first), dtype=wp.vec3, device=device),
+                wp.zeros(self.texel_count, dtype=wp.vec3, device=device))
+
+    def _add_residue_slope(self) -> None:
+        """Adds the residue's slope, smoothed over the footprint, to the fluid's (see
+        :func:`splat_residue_slope`)."""
+        (texel_block, block_texel, texel_area, block_volume, block_moment, laid_volume, laid_moment,
+         residue_slope) = self.residue_blocks
+        block_volume.zero_()
+        block_moment.zero_()
+        wp.launch(gather_residue_blocks, dim=self.texel_count,
+                  inputs=[self.residue_thickness, texel_area, texel_block, self.texel_x],
+                  outputs=[block_volume, block_moment], device=self.device)
+        # where most blocks changed, laying them afresh costs half of taking each old term out
+        changed = self._changed_blocks
+        changed.zero_()
+        wp.launch(count_changed_blocks, dim=len(block_texel),
+                  inputs=[block_volume, block_moment, laid_volume, laid_moment], outputs=[changed], device=self.device)
+        if 2 * int(changed.numpy()[0]) > len(block_texel):
+            residue_slope.zero_()
+            laid_volume.zero_()
+            laid_moment.zero_()
+        wp.launch(splat_residue_slope, dim=len(block_texel),
+                  inputs=[self.cells.arrays, block_volume, block_moment, block_texel, self.radius, self._poly6,
+                          float(self.particles.meters_per_simulation_unit)],
+                  outputs=[laid_volume, laid_moment, residue_slope], device=self.device)
+        wp.launch(add_slopes, dim=self.texel_count, inputs=[residue_slope], outputs=[self.texel_slope],
+                  device=self.device)
+
     def checkpoint(self) -> dict[str, np.ndarray]:
-        """What the next frames' maps depend on (stain, wetness, the dye under the colour map,
-        the particles' last positions and headings, the first frame's dye), as host arrays."""
-        arrays = {"previous_x": self.previous_x.numpy(), "previous_heading": self.previous_heading.numpy(),
-                  "first_bake": np.array(self._first_bake)}
-        for name in ("texel_dye8", "stain", "wetness", "previous_airborne"):
+        """What the next frames' maps depend on (stain and the passage under way, wetness, the dye
+        under the colour map, the particles' last positions, the first frame's dye), as host arrays."""
+        arrays = {"previous_x": self.previous_x.numpy(), "first_bake": np.array(self._first_bake)}
+        for name in ("texel_dye8", "stain", "stain_passage", "wetness", "previous_airborne"):
             if getattr(self, name) is not None:
                 arrays[name] = getattr(self, name).numpy()
         if self.dye_at_start is not None:
@@ -870,24 +1158,35 @@ class Baker:
 
     def restore(self, arrays: dict[str, np.ndarray]) -> None:
         self.previous_x.assign(arrays["previous_x"])
-        self.previous_heading.assign(arrays["previous_heading"])
         if "previous_airborne" in arrays:
             self.previous_airborne = wp.array(arrays["previous_airborne"], dtype=wp.int32, device=self.device)
         self._first_bake = bool(arrays["first_bake"])
-        for name in ("texel_dye8", "stain", "wetness"):
+        for name in ("texel_dye8", "stain", "stain_passage", "wetness"):
             if getattr(self, name) is not None:
                 getattr(self, name).assign(arrays[name])
         if "dye_at_start" in arrays:
             self.dye_at_start = arrays["dye_at_start"].copy()
 
     def gather(self, state: State) -> None:
-        """Sums the particles of ``state`` at every covered texel (on the device)."""
+        """Sums the particles of ``state`` at every covered texel (on the device), sweeps the
+        trail and lays the stain.
+
+        The trail is the most fluid a texel saw since the last frame: the largest fluid fraction
+        over slices of the time between the frames (each particle on the straight line between
+        where it was and where it is, :func:`splat_trail_slice`), in which the longest path runs
+        at most TRAIL_SLICE_LENGTH h. The stain is laid slice by slice, in time order
+        (:func:`lay_stain`). A sum of each particle's own closest pass over the whole frame
+        instead counts every particle that passed in the frame, about phi (1 + run / h), and the
+        dye laid once a frame depends on where the frame's boundaries fall: both left marks a
+        frame's run apart wherever a sheet of fluid ran (the chevrons of two_paints on the UV
+        sphere)."""
         if self.film is not None and state.texel_film is None:
             raise FlowtexError("baker: the scene leaves a film but the state has none; build the state's "
                                "Simulation first (it attaches the film's arrays)")
         device = self.device
         for accumulator in (self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity, self.texel_trail,
-                            self.texel_trail_fluid, self.texel_slope):
+                            self.texel_slope, self.texel_slice, self.texel_slice_fluid, self.texel_steady,
+                            self.texel_steady_fluid, self.trail_length_max):
             accumulator.zero_()
         if self.with_trail and self._first_bake:
             self.previous_x.assign(state.particle_x)
@@ -900,25 +1199,53 @@ class Baker:
         wp.launch(
             splat_particles_to_texels,
             dim=self.particles.particle_count,
-            inputs=[self.cells.arrays, state.particle_x, self.previous_x, state.particle_v, self.previous_heading,
+            inputs=[self.cells.arrays, state.particle_x, self.previous_x, state.particle_v,
                     airborne, previous_airborne, int(with_airborne), state.particle_face, state.particle_bary,
                     self.particles.particle_fluid, self.surface.points, self.surface.faces, self.surface.face_normal,
                     self.fluid_volume, self.fluid_film, *self._volume_inputs(state), self.radius, self._poly6, int(self.per_fluid),
-                    int(self.with_velocity), int(self.with_trail), int(self.with_slope)],
-            outputs=[self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity, self.texel_trail,
-                     self.texel_trail_fluid, self.texel_slope],
+                    int(self.with_velocity), int(self.with_trail), int(self.with_slope), TRAIL_SLICE_LENGTH * self.radius],
+            outputs=[self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity, self.texel_slope,
+                     self.trail_start, self.trail_end, self.trail_volume, self.trail_length_max, self.texel_steady,
+                     self.texel_steady_fluid],
             device=device,
         )
         if self.film is not None:
             self.film.gather(state)
+        if self.residue_blocks is not None:
+            self._add_residue_slope()
         if self.per_fluid:
-            wp.launch(sum_fluid_shares, dim=self.texel_count,
-                      inputs=[self.texel_fluid_fraction, self.texel_trail_fluid, int(self.with_trail)],
-                      outputs=[self.texel_fraction, self.texel_trail], device=device)
+            wp.launch(sum_fluid_shares, dim=self.texel_count, inputs=[self.texel_fluid_fraction],
+                      outputs=[self.texel_fraction], device=device)
         if self.with_trail:
+            self._sweep_trail(state)
             wp.launch(advance_trail_starts, dim=self.particles.particle_count,
                       inputs=[state.particle_x, airborne, int(with_airborne)],
-                      outputs=[self.previous_x, self.previous_heading, previous_airborne], device=device)
+                      outputs=[self.previous_x, previous_airborne], device=device)
+
+    def _sweep_trail(self, state: State) -> None:
+        """The trail over the slices of the time since the last frame, and the stain laid slice
+        by slice (see :meth:`gather`)."""
+        longest = float(self.trail_length_max.numpy()[0])
+        slices = max(1, min(TRAIL_SLICES_MAX, math.ceil(longest / (TRAIL_SLICE_LENGTH * self.radius))))
+        for k in range(slices):
+            wp.launch(splat_trail_slice, dim=self.particles.particle_count,
+                      inputs=[self.cells.arrays, self.trail_start, self.trail_end, self.trail_volume,
+                              state.particle_face, self.particles.particle_fluid, self.surface.face_normal,
+                              k / slices, (k + 1) / slices, self.radius, self._poly6, int(self.per_fluid)],
+                      outputs=[self.texel_slice, self.texel_slice_fluid], device=self.device)
+            self.take_trail_slice()
+
+    def take_trail_slice(self) -> None:
+        """Takes the slice of the trail in ``texel_slice`` (``texel_slice_fluid`` with several
+        fluids) into the trail and the stain, and clears it; see :func:`take_trail_slice`."""
+        stand_in = self.texel_slice_fluid
+        wp.launch(take_trail_slice, dim=self.texel_count,
+                  inputs=[self.texel_slice, self.texel_slice_fluid, self.texel_steady, self.texel_steady_fluid,
+                          self.fluid_color, int(self.per_fluid),
+                          int(self.stain is not None)],
+                  outputs=[self.texel_trail, self.stain if self.stain is not None else self._no_stain,
+                           self.stain_passage if self.stain_passage is not None else stand_in],
+                  device=self.device)
 
     def _volume_inputs(self, state: State) -> list:
         """The splat's particle volumes (the film pass's), or stand-ins without one."""
@@ -962,17 +1289,15 @@ class Baker:
             self.dye_at_start = self._dye_totals()
 
     def compose(self, buffer: wp.array | None = None) -> wp.array:
-        """Advances stain, wetness and the remembered dye by the last :meth:`gather`, and composes
+        """Advances wetness and the remembered dye by the last :meth:`gather` (which lays the
+        stain itself, slice by slice), and composes
         every map asked for into ``buffer`` (a new :meth:`frame_buffer` when None; ``image_slots``
         says where each map goes) on the baker's device, which it returns."""
         if "color" in self.maps and self.per_fluid:
             wp.launch(remember_dye, dim=self.texel_count,
-                      inputs=[self.texel_fraction, self.texel_fluid_fraction, self.fluid_color, self.srgb8_of_linear12],
+                      inputs=[self.texel_fraction, self.texel_fluid_fraction, self.fluid_color, *self._wet_residue(),
+                              self.srgb8_of_linear12],
                       outputs=[self.texel_dye8], device=self.device)
-        if self.stain is not None:
-            wp.launch(accumulate_stain, dim=self.texel_count,
-                      inputs=[self.texel_trail, self.texel_trail_fluid, self.fluid_color, int(self.per_fluid)],
-                      outputs=[self.stain], device=self.device)
         if self.wetness is not None:
             if self.film is not None:
                 self.film.dry_residue(self.wetness)
@@ -1076,7 +1401,9 @@ class Baker:
         texels = self.texel_map.width * self.texel_map.height
         source, fraction, per_fluid = self.image_source, self.texel_fraction, int(self.per_fluid)
         if name == "color":
-            launch = (compose_color_image, texels, [source, fraction, self.texel_dye8, per_fluid, self.clear])
+            wet, _, with_film = self._wet_residue()
+            launch = (compose_color_image, texels, [source, fraction, self.texel_dye8, per_fluid, wet, with_film,
+                                                    self.clear])
         elif name == "stain" and self.film is not None:
             launch = self.film.stain_launch(source, self.stain, fraction, self.clear, self.fluid_color,
                                              self.srgb8_of_linear12)
@@ -1104,10 +1431,17 @@ class Baker:
             launch = (compose_roughness_image, texels, [source, self.wetness, self.base_roughness, WET_ROUGHNESS])
         else:
             launch = (compose_composite_image, texels, [source, fraction, self.texel_fluid_fraction, self.fluid_color,
-                                                        per_fluid, self.base_color, self.base_color8,
+                                                        per_fluid, *self._wet_residue(), self.base_color, self.base_color8,
                                                         self.srgb8_of_linear12])
         kernel, dim, inputs = launch
         wp.launch(kernel, dim=dim, inputs=inputs, outputs=[image], device=self.device)
+
+    def _wet_residue(self) -> list:
+        """The colour maps' view of the film: the wet residue's opacity, the fluid that left it and
+        1, or stand-ins and 0 where the scene has no film."""
+        if self.film is None:
+            return [self._no_stain_opacity, self._no_residue_fluid, 0]
+        return [self.film.residue_wet, self.film.residue_fluid, 1]
 
     def _flow_frames(self) -> np.ndarray:
         """Per face, the 2x3 map J^+ = G^-1 J^T from a 3D velocity to a UV velocity."""
