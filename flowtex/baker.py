@@ -42,6 +42,7 @@ import numpy as np
 import PIL.Image
 import warp as wp
 
+from flowtex.budget import RESIDUE_BLOCK_LENGTH
 from flowtex.images import SRGB8_OF_LINEAR12, MapFile, linear_to_srgb8, srgb_to_linear
 from flowtex.mesh_io import MeshData
 from flowtex.particles import ParticleModel
@@ -63,10 +64,6 @@ MAX_TEXEL_CELLS = 1 << 24
 # than the cap, whatever the fluid's speed.
 TRAIL_SLICE_LENGTH = 0.25
 TRAIL_SLICES_MAX = 16
-# The normal map takes the residue's slope from blocks of texels at most this many smoothing
-# lengths across, each a sample of the residue's volume: eight or more samples over a kernel's
-# radius integrate its gradient closely, for far fewer terms than one per texel.
-RESIDUE_BLOCK_LENGTH = 0.125
 # Coverage is the SPH estimate of the fluid fraction (1 inside the fluid, 0 outside); alpha
 # rises smoothly between these fractions, so a lone particle leaves a faint mark and a film a
 # solid one with a soft edge about one smoothing length wide.

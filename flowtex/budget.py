@@ -158,6 +158,17 @@ FILM_TEXEL_BYTES = 8 * 5
 FILM_MAPS_BYTES = 4 + 8 + 4 * 5
 """The baker's view of the film per covered texel (flowtex.film.FilmMaps): the texel's index and
 area, and five float32/int32 maps."""
+FILM_SLOPE_TEXEL_BYTES = 4 + 4 + 12
+"""With a normal map, the residue's slope per covered texel (flowtex.baker's residue blocks): the
+texel's block, its area and its slope."""
+FILM_SLOPE_BLOCK_BYTES = 4 + 4 + 12 + 4 + 12
+"""Per block of the residue's slope: its texel, and its volume and moment, now and as last laid."""
+RESIDUE_BLOCK_LENGTH = 0.125
+"""The side of the blocks of texels the normal map takes the residue's slope from (flowtex.baker),
+in smoothing lengths at most, each a sample of the residue's volume: eight or more samples over a
+kernel's radius integrate its gradient closely, for far fewer terms than one per texel."""
+SMOOTHING_PER_SPACING = 2.0
+"""The smoothing length in particle spacings (flowtex.particles's; a test holds them equal)."""
 
 DEVICE_BUFFERS = ("particle_state", "solver_scratch", "texel_map", "texel_map_build", "baker_texels",
                   "cell_sort", "frame_images", "field_maps", "surface", "film_texels")
@@ -243,6 +254,8 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
     }
     if scene.uses_film():
         lasting["film_texels"] = texels * FILM_TEXEL_BYTES + covered * FILM_MAPS_BYTES
+        if "normal" in maps:
+            lasting["film_texels"] += covered * FILM_SLOPE_TEXEL_BYTES + residue_blocks(scene, covered) * FILM_SLOPE_BLOCK_BYTES
         lasting["film_host"] = texels * FILM_TEXEL_BYTES
     scratch = {
         "seeding": min(SEED_CANDIDATES_PER_PARTICLE * particles, SEED_CANDIDATE_LIMIT) * SEED_CANDIDATE_BYTES,
@@ -251,6 +264,16 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
     }
     largest = max(scratch, key=scratch.get)
     return {**lasting, largest: scratch[largest]}
+
+
+def residue_blocks(scene: Scene, covered: int) -> int:
+    """About how many blocks the normal map's residue slope keeps: squares RESIDUE_BLOCK_LENGTH
+    smoothing lengths across, a whole number of texels (at least one), over the covered texels;
+    a smoothing length spans SMOOTHING_PER_SPACING sqrt(coverage K / N) of K texels covering
+    the surface (N particles at rest on the coverage's share of it)."""
+    smoothing_texels = SMOOTHING_PER_SPACING * math.sqrt(scene.coverage * covered / max(int(scene.particle_count), 1))
+    side = max(1, int(RESIDUE_BLOCK_LENGTH * smoothing_texels))
+    return math.ceil(covered / side**2)
 
 
 def field_resolution(scene: Scene, covered_fraction: float) -> int:

@@ -1,6 +1,8 @@
 """The memory budget's bytes per particle are the solvers' own: the arrays each solver allocates,
 summed, grow by exactly what flowtex/budget.py counts per particle."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import warp as wp
@@ -35,7 +37,8 @@ def _array_bytes(solver) -> int:
             for item in vars(value).values():
                 collect(item)
 
-    for value in ([solver] if isinstance(solver, wp.array) else vars(solver).values()):
+    for value in ([solver] if isinstance(solver, wp.array) else list(solver) if isinstance(solver, tuple)
+                  else vars(solver).values()):
         collect(value)
     return sum(arrays.values())
 
@@ -129,3 +132,31 @@ def test_film_allocates_what_the_budget_counts_on_every_tile(tmp_path):
     # beside each fluid's parcel volume, a float64
     assert film_bytes + _array_bytes(baker.film) - 8 * len(scene.fluids) == estimate["film_texels"]
     assert "film_texels" not in budget.estimate_bake_memory(Scene(resolution=32), len(mesh.faces))
+    # a normal map adds the residue's slope: a share a texel, and its blocks'
+    normal = replace(scene, maps=("color", "normal"))
+    slope = Baker(surface, particles, build_bake_texel_map(mesh, scene.resolution, device="cpu"), normal, mesh)
+    blocks = len(slope.residue_blocks[1])
+    assert _array_bytes(slope.residue_blocks) == (budget.FILM_SLOPE_TEXEL_BYTES * slope.texel_count
+                                                   + budget.FILM_SLOPE_BLOCK_BYTES * blocks)
+    counted = budget.estimate_bake_memory(normal, len(mesh.faces), covered_fraction=slope.texel_count / (2 * 32**2),
+                                          tiles=2)["film_texels"] - estimate["film_texels"]
+    assert counted == (budget.FILM_SLOPE_TEXEL_BYTES * slope.texel_count
+                       + budget.FILM_SLOPE_BLOCK_BYTES * budget.residue_blocks(normal, slope.texel_count))
+
+
+@pytest.mark.parametrize("count, resolution", [(200, 32), (300, 1024), (80, 1024)])
+def test_residue_blocks_estimate_is_the_bakers_count_within_a_fifth(count, resolution):
+    # blocks of one texel, of 5 x 5 and of 9 x 9 (measured): the estimate takes the
+    # smoothing length from the count and the coverage; the baker from the particles placed
+    from flowtex.baker import Baker
+    from flowtex.particles import SMOOTHING_PER_SPACING
+    from flowtex.texels import build_bake_texel_map
+
+    assert SMOOTHING_PER_SPACING == budget.SMOOTHING_PER_SPACING
+    mesh = plane(1.0, 8)
+    scene = Scene(resolution=resolution, particle_count=count, maps=("normal",), fluids=[Fluid(deposit_rate=1e-4)])
+    surface = Surface.from_mesh(mesh, device="cpu")
+    particles, _ = seed_particles(surface, scene, poisson=False)
+    baker = Baker(surface, particles, build_bake_texel_map(mesh, resolution, device="cpu"), scene, mesh)
+    actual = len(baker.residue_blocks[1])
+    assert budget.residue_blocks(scene, baker.texel_count) == pytest.approx(actual, rel=0.2)
