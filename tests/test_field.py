@@ -317,8 +317,8 @@ def test_auto_resolution_spans_the_kernel_over_its_texels_and_grows_with_the_par
 
 
 def test_auto_resolution_gives_a_viscous_fluid_the_kernels_its_laminar_viscosity_needs(capsys):
-    # the channel flow's velocity is within 1% of the analytic at 16 texels, not at the pressure's 10
-    # (docs/FIELD_SOLVER.md, section 6)
+    # the channel flow's velocity is within 1% of the analytic on both UV maps at 20 texels, not at
+    # the pressure's 10 (docs/FIELD_SOLVER.md, section 6)
     surface = Surface.from_mesh(uv_sphere(), device="cpu")
     scene = Scene(particle_count=200, fluids=[Fluid(viscosity=0.001)])
     particles, _ = seed_particles(surface, scene)

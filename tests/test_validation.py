@@ -104,9 +104,10 @@ def test_exact_solver_never_reads_the_uv_map(device):
 
 
 def test_field_solver_at_auto_resolution_meets_poiseuilles_profile_on_both_maps(device):
-    # "auto" gives a viscous scene kernels of 16 texels (AUTO_VISCOUS_KERNEL_TEXELS), where the
+    # "auto" gives a viscous scene kernels of 20 texels (AUTO_VISCOUS_KERNEL_TEXELS), where the
     # channel's velocity is within 1% of the analytic on both UV maps (issue 16's target;
-    # docs/ACCURACY.md has the measured numbers)
+    # measured here 0.72% and 0.80%, at 2000 particles 0.78% on the stretched map, which 16
+    # texels missed: docs/FIELD_SOLVER.md)
     for name in ("poiseuille_uniform", "poiseuille_stretched"):
         result = run(name, device, solver="field", field_resolution="auto")
         assert result.details["field_kernel_texels"] >= AUTO_VISCOUS_KERNEL_TEXELS

@@ -31,9 +31,10 @@ FOOTPRINT_MAX = 4.0
 # threshold measured for pressure forces within 2% of the pairwise sums (docs/FIELD_SOLVER.md,
 # section 6), in steps of AUTO_RESOLUTION_STEP texels, at most AUTO_RESOLUTION_MAX (then with a
 # warning). The laminar viscosity's fields need more: AUTO_VISCOUS_KERNEL_TEXELS, the threshold
-# measured for a channel flow's velocity within 1% of the analytic (both UV maps), in viscous scenes.
+# measured for a channel flow's velocity within 1% of the analytic on both UV maps at the study's
+# 2000 particles (the stretched map's 1.28% at 16, 0.78% at 20: docs/FIELD_SOLVER.md), in viscous scenes.
 AUTO_KERNEL_TEXELS = 10.0
-AUTO_VISCOUS_KERNEL_TEXELS = 16.0
+AUTO_VISCOUS_KERNEL_TEXELS = 20.0
 AUTO_RESOLUTION_STEP = 64
 AUTO_RESOLUTION_MAX = 4096
 
