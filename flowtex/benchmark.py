@@ -107,8 +107,9 @@ def time_step(mesh: MeshData, scene: Scene, device=None, repeats: int = 15,
         # compiles the kernels, captures the step and relaxes the placement's clumps
         if warmup_steps is None:
             simulation.advance_frame(2)
-        for _ in range(math.ceil((warmup_steps or 0) / WARMUP_BLOCK)):
-            simulation.run_steps(WARMUP_BLOCK, simulation.stable_dt()[0])
+        else:
+            for _ in range(math.ceil(warmup_steps / WARMUP_BLOCK)):
+                simulation.run_steps(WARMUP_BLOCK, simulation.stable_dt()[0])
         dt, _ = simulation.stable_dt()
         first = median_ms(lambda: simulation.run_steps(1, dt), 3, 1)
         inner = _steps_per_block(first)

@@ -167,8 +167,6 @@ RESIDUE_BLOCK_LENGTH = 0.125
 """The side of the blocks of texels the normal map takes the residue's slope from (flowtex.baker),
 in smoothing lengths at most, each a sample of the residue's volume: eight or more samples over a
 kernel's radius integrate its gradient closely, for far fewer terms than one per texel."""
-SMOOTHING_PER_SPACING = 2.0
-"""The smoothing length in particle spacings (flowtex.particles's; a test holds them equal)."""
 
 DEVICE_BUFFERS = ("particle_state", "solver_scratch", "texel_map", "texel_map_build", "baker_texels",
                   "cell_sort", "frame_images", "field_maps", "surface", "film_texels")
@@ -271,6 +269,8 @@ def residue_blocks(scene: Scene, covered: int) -> int:
     smoothing lengths across, a whole number of texels (at least one), over the covered texels;
     a smoothing length spans SMOOTHING_PER_SPACING sqrt(coverage K / N) of K texels covering
     the surface (N particles at rest on the coverage's share of it)."""
+    from flowtex.particles import SMOOTHING_PER_SPACING
+
     smoothing_texels = SMOOTHING_PER_SPACING * math.sqrt(scene.coverage * covered / max(int(scene.particle_count), 1))
     side = max(1, int(RESIDUE_BLOCK_LENGTH * smoothing_texels))
     return math.ceil(covered / side**2)

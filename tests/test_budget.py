@@ -149,10 +149,8 @@ def test_residue_blocks_estimate_is_the_bakers_count_within_a_fifth(count, resol
     # blocks of one texel, of 5 x 5 and of 9 x 9 (measured): the estimate takes the
     # smoothing length from the count and the coverage; the baker from the particles placed
     from flowtex.baker import Baker
-    from flowtex.particles import SMOOTHING_PER_SPACING
     from flowtex.texels import build_bake_texel_map
 
-    assert SMOOTHING_PER_SPACING == budget.SMOOTHING_PER_SPACING
     mesh = plane(1.0, 8)
     scene = Scene(resolution=resolution, particle_count=count, maps=("normal",), fluids=[Fluid(deposit_rate=1e-4)])
     surface = Surface.from_mesh(mesh, device="cpu")
