@@ -261,6 +261,15 @@ def load_mesh(path: str | os.PathLike, *, udim: bool | None = None) -> MeshData:
             notes.extend(_uv_layout_notes(faces, face_uvs, file_face, path))
     else:
         face_uvs, chart_count = xatlas_unwrap(points, faces)
+        # xatlas charts in float32 and leaves out slivers it finds degenerate: a face the surface
+        # keeps (it has area) must have UVs to bake into
+        unmapped = has_area[file_face] & ~np.isfinite(face_uvs).all(axis=(1, 2))
+        if unmapped.any():
+            raise FlowtexError(
+                f"{path}: xatlas could not unwrap {_count(int(unmapped.sum()), 'face')} of {len(faces)} "
+                f"({_face_list(file_face[unmapped])}), slivers too thin for it to chart; give the mesh UVs of "
+                "its own or remove those faces"
+            )
         kept = "" if source_face_uvs is None else "; its own UVs are kept for sampling its texture"
         notes.append(f"{reason}: unwrapped with xatlas into {_count(chart_count, 'chart')}{kept}")
 

@@ -398,6 +398,18 @@ def test_non_manifold_edges_are_kept_with_a_note(tmp_path):
     assert any("1 edge shared by three or more faces (non-manifold)" in note for note in mesh.notes)
 
 
+def test_a_sliver_xatlas_cannot_chart_is_refused_in_one_line(tmp_path):
+    # found by tests/test_fuzz.py: a triangle with area (1.5e-8 of its diagonal squared, above
+    # DEGENERATE_AREA_FRACTION) that xatlas leaves out of every chart, which loaded with NaN UVs
+    path = tmp_path / "sliver.obj"
+    path.write_text("v 0 0 0\nv 0 1 0\nv 0 2 1.192092896e-07\nf 1 2 3\n")
+    with pytest.raises(FlowtexError) as error:
+        load_mesh(path)
+    message = str(error.value)
+    assert len(message.splitlines()) == 1 and message.startswith(str(path))
+    assert "xatlas could not unwrap 1 face of 1 (triangle 0)" in message and "UVs of its own" in message
+
+
 def test_zero_area_slivers_do_not_count_as_non_manifold(shared_meshes):
     mesh = load_shared(shared_meshes, "capsule.obj")
     assert mesh.notes == ()
