@@ -24,7 +24,9 @@ t w_j ds every step and stops after exactly L_j = V_j / (t w_j).
 Absorption. Where the scene's ``absorbency`` image (UV, like the obstacle mask) has value
 a in [0, 1] (white = porous), the film soaks in at the linear rate a r [m/s of film thickness],
 r the scene's ``absorption_rate``: dV = a r A_j dt. (Washburn's law, depth ~ sqrt(t), slows
-with time; a constant rate is its mean over a short contact and is documented as such.)
+with time; a constant rate is its mean over a short contact and is documented as such.) The
+fluid that soaked in fills the substrate's pores and stays there: the stain shows it darker and
+deeper than residue on top, wet or dry (``FILM_REFRACTIVE_INDEX`` below).
 
 Drying. A fluid with a ``drying_time`` T [s] has dried T after the pour: the parcels still
 moving then stop where they are and their volume becomes residue (drying ends motion; the
@@ -387,7 +389,11 @@ class Film:
 # holds 1 / n^2 of the diffuse light). For a water-borne paint, n = 1.33: r_e = 0.066 and r_i =
 # 0.47, so a mid colour (A = 0.5) darkens to 0.65 of itself, a dark one (A = 0.1) to 0.52 and a
 # white one (A = 1) to 0.93: colours look deeper as well as darker. The stain map applies it,
-# per linear channel, to residue that is still wet.
+# per linear channel, to residue that is still wet, and for good to fluid that soaked in: Lekner
+# & Dorf's case is a porous surface whose interstices the liquid fills (wet sand), and the fluid
+# that soaks in here stays in the pores (the balance keeps its volume there; no solvent
+# evaporates in this model), so the porous patches keep the deeper colour after the surface
+# residue has dried: a stain soaked in looks deeper than the film that ran on over sealed parts.
 FILM_REFRACTIVE_INDEX = 1.33
 
 
@@ -425,14 +431,16 @@ def gather_film(
     residue_thickness: wp.array(dtype=float),
     stain_opacity: wp.array(dtype=float),
     residue_wet: wp.array(dtype=float),
+    soaked: wp.array(dtype=float),
     residue_dried: wp.array(dtype=wp.int32),
     residue_fluid: wp.array(dtype=wp.int32),
 ):
     """Per baker texel: the residue's thickness [m]; the stain's opacity, a pigment layer's
     1 - exp(-(residue + absorbed) / hiding) (Beer-Lambert: one film of ``hiding`` thickness hides
-    63% of what is under it); while the residue is wet, the residue's own opacity (else 0); and
-    whether every fluid that left residue there has dried; and the fluid that last left volume
-    there (0 where none did)."""
+    63% of what is under it); while the residue is wet, the residue's own opacity (else 0); the
+    opacity of the fluid that soaked in, 1 - exp(-absorbed / hiding), as far as its pores darken
+    the stain (see FILM_REFRACTIVE_INDEX); whether every fluid that left residue there has dried;
+    and the fluid that last left volume there (0 where none did)."""
     k = wp.tid()
     t = covered[k]
     residue = texel_film[t, RESIDUE] / texel_area[k]
@@ -446,6 +454,7 @@ def gather_film(
     elif texel_film[t, WET_UNTIL] > wp.float64(0.0):
         dried = 1
     residue_wet[k] = wet
+    soaked[k] = float(wp.float64(1.0) - wp.exp(-absorbed / hiding))
     residue_dried[k] = dried
     residue_fluid[k] = wp.max(int(texel_film[t, FLUID]), 0)
 
@@ -476,6 +485,7 @@ def compose_film_stain_image(
     stain: wp.array(dtype=wp.vec4),
     stain_opacity: wp.array(dtype=float),
     residue_wet: wp.array(dtype=float),
+    soaked: wp.array(dtype=float),
     residue_fluid: wp.array(dtype=wp.int32),
     texel_fraction: wp.array(dtype=float),
     clear: wp.uint32,
@@ -489,8 +499,9 @@ def compose_film_stain_image(
     how much it left where it ran, not only where fluid was. RGB is the dye that
     passed (the baker's stain colour; where the fluid's path left none, as at the rim of the
     residue a parcel lays over its width, the colour of the fluid that left the residue),
-    darkened by :func:`wet_albedo` as far as wet fluid covers the texel (the larger of the
-    standing fluid's coverage and the wet residue's opacity)."""
+    darkened by :func:`wet_albedo` as far as fluid wets the texel: the largest of the standing
+    fluid's coverage, the wet residue's opacity and, wet or dry, the opacity of the fluid that
+    soaked in (which fills the substrate's pores for good)."""
     i = wp.tid()
     s = image_source[i]
     value = clear
@@ -503,8 +514,9 @@ def compose_film_stain_image(
             if texel[3] > 0.0:
                 rgb = wp.vec3(texel[0], texel[1], texel[2])
             # darkened as far as the wet film covers (its own opacity): fully under a wet film that
-            # hides what is below, hardly at all under a trace, and not once it dried
-            wet = wp.max(standing, residue_wet[s])
+            # hides what is below, hardly at all under a trace, and not once it dried; and as far
+            # as fluid soaked in, whose pores stay filled
+            wet = wp.max(wp.max(standing, residue_wet[s]), soaked[s])
             rgb = rgb + wet * (wp.vec3(wet_albedo(rgb[0]), wet_albedo(rgb[1]), wet_albedo(rgb[2])) - rgb)
             value = srgba8(srgb8_of_linear12, rgb, unit_to_8bit(opacity))
     image[i] = value
@@ -518,9 +530,9 @@ class FilmMaps:
         covered: The baker's texels (flat image index, in the baker's order), shape (K,).
         texel_area: The surface area behind each of them [m^2], shape (K,).
 
-    Attributes (device, shape (K,)): residue_thickness [m], stain_opacity, residue_wet (float32)
-    and residue_dried, residue_fluid (int32), see :func:`gather_film`; fluid_parcel_volume, shape (fluids,),
-    float64 [m^3].
+    Attributes (device, shape (K,)): residue_thickness [m], stain_opacity, residue_wet, soaked
+    (float32) and residue_dried, residue_fluid (int32), see :func:`gather_film`;
+    fluid_parcel_volume, shape (fluids,), float64 [m^3].
     """
 
     def __init__(self, particles: ParticleModel, scene: Scene, covered: np.ndarray, texel_area: np.ndarray):
@@ -536,14 +548,15 @@ class FilmMaps:
         self.residue_thickness = wp.zeros(count, dtype=float, device=device)
         self.stain_opacity = wp.zeros(count, dtype=float, device=device)
         self.residue_wet = wp.zeros(count, dtype=float, device=device)
+        self.soaked = wp.zeros(count, dtype=float, device=device)
         self.residue_dried = wp.zeros(count, dtype=wp.int32, device=device)
         self.residue_fluid = wp.zeros(count, dtype=wp.int32, device=device)
 
     def gather(self, state: State) -> None:
         wp.launch(gather_film, dim=len(self.covered),
                   inputs=[state.texel_film, state.film_clock, self.covered, self.texel_area, self.hiding],
-                  outputs=[self.residue_thickness, self.stain_opacity, self.residue_wet, self.residue_dried,
-                           self.residue_fluid],
+                  outputs=[self.residue_thickness, self.stain_opacity, self.residue_wet, self.soaked,
+                           self.residue_dried, self.residue_fluid],
                   device=self.device)
 
     def dry_residue(self, wetness: wp.array) -> None:
@@ -561,5 +574,5 @@ class FilmMaps:
     def stain_launch(self, source, stain, texel_fraction, clear, fluid_color, srgb8_of_linear12):
         """The baker's (kernel, dim, inputs) for the stain image."""
         return (compose_film_stain_image, source.shape[0],
-                [source, stain, self.stain_opacity, self.residue_wet, self.residue_fluid, texel_fraction, clear,
-                 fluid_color, srgb8_of_linear12])
+                [source, stain, self.stain_opacity, self.residue_wet, self.soaked, self.residue_fluid,
+                 texel_fraction, clear, fluid_color, srgb8_of_linear12])

@@ -261,6 +261,60 @@ def test_wet_residue_is_darker_and_wet_until_the_fluid_dries():
     assert wet_albedo(0.5) == pytest.approx(0.5 * 0.6456, rel=1e-3)
 
 
+def test_fluid_that_soaked_in_stains_deeper_than_the_same_volume_of_residue_on_top():
+    """The same volume per texel lies as dry residue on the left half and soaked into the
+    surface on the right: the stain is as opaque on both (the same pigment), but the porous
+    half keeps the fluid in its pores, so its colour is the dye darkened by Lekner & Dorf's
+    wet albedo as far as the soaked fluid's opacity 1 - exp(-absorbed / hiding); the residue's
+    is the dry dye. Both halves were the dry dye, so the porous pattern did not show."""
+    color = (0.2, 0.45, 0.75)
+    volume = 1e-8  # m^3 per texel: about two hiding depths
+    baker, state, _, _ = settled_plane(lambda column: np.where(column < 16, volume, 0.0), colors=(color,))
+    texels = state.texel_film.numpy()
+    texels[:, 1] = np.where(np.arange(32 * 32) % 32 >= 16, volume, 0.0)
+    state.texel_film.assign(texels)
+    stain = baker.bake(state)["stain"][4:28]
+    residue, soaked = stain[:, 2:14], stain[:, 18:30]
+    np.testing.assert_array_equal(soaked[..., 3], residue[..., 3])
+    assert residue[..., 3].min() > 128
+    dye = srgb_to_linear(np.asarray(color, dtype=np.float32))
+    np.testing.assert_array_equal(residue[..., :3], np.broadcast_to(linear_to_srgb8(dye), residue[..., :3].shape))
+    texel_area = baker.surface.host_face_area.sum() / (32 * 32) * baker.particles.meters_per_simulation_unit**2
+    share = 1.0 - math.exp(-volume / texel_area / baker.film.hiding)
+    deep = dye + share * (np.array([wet_albedo(float(c)) for c in dye]) - dye)
+    np.testing.assert_allclose(soaked[..., :3].astype(int) - linear_to_srgb8(deep).astype(int), 0, atol=1)
+    assert np.all(soaked[..., :3].astype(int) < residue[..., :3].astype(int) - 10)
+
+
+def test_paint_running_over_a_half_porous_plane_stains_the_porous_half_deeper(tmp_path):
+    """Paint poured across the line between a sealed (left) and a porous (right) half of UV runs
+    down both, soaking in on the right at 1e-3 m/s (a 1 mm film in 1 s, so a parcel loses up to
+    30% before it dries at 0.3 s): after drying the right half holds the absorbed volume and its
+    stain is darker than the left's, which is the dry dye; before, both showed the dye alike."""
+    color = (0.8, 0.5, 0.3)
+    scene = Scene(fluids=[Fluid(name="paint", color=color, deposit_rate=3e-5, drying_time=0.3, source=TOP_BAND)],
+                  particle_count=120, fps=12.0, resolution=64, maps=("stain",), absorbency=half_white(tmp_path),
+                  absorption_rate=1e-3)
+    mesh = plane(size=1.0, divisions=8)
+    surface = Surface.from_mesh(mesh, device="cpu")
+    particles, state = seed_particles(surface, scene)
+    simulation = Simulation(surface, particles, state, scene)
+    baker = Baker(surface, particles, build_bake_texel_map(mesh, 64, device="cpu"), scene, mesh)
+    baker.bake(simulation.state)
+    for frame in range(2, 6):  # to 0.33 s: dried
+        simulation.advance_frame(frame)
+    stain = baker.bake(simulation.state)["stain"]
+    absorbed = simulation.state.texel_film.numpy()[:, 1].reshape(64, 64)
+    assert absorbed[:, 32:].sum() > 20 * absorbed[:, :32].sum()  # a stamp reaches a texel past the line
+    stained = stain[..., 3] > 128
+    sealed, porous = stained.copy(), stained.copy()
+    sealed[:, 30:], porous[:, :34] = False, False
+    assert sealed.sum() > 100 and porous.sum() > 100
+    dye8 = linear_to_srgb8(srgb_to_linear(np.asarray(color, dtype=np.float32)))
+    np.testing.assert_array_equal(stain[sealed][:, :3], np.broadcast_to(dye8, (sealed.sum(), 3)))
+    assert np.all(stain[porous][:, :3].mean(axis=0) < dye8 - 10)
+
+
 def test_the_colour_map_shows_the_wet_film_a_running_paint_leaves_without_holes():
     """A parcel thins as it lays its film, so the fluid's own fraction falls below the coverage's
     start where its film lies: counted alone it left the colour map in holes and specks mid-run
