@@ -1,9 +1,10 @@
 """How much a bake looks like paint (issue 17): specks, lattice lanes and dotted trails, per frame.
 
     python benchmarks/paint_look.py [--frames 24] [--resolution 1024] [--meshes sphere,spot] [--adhesion A]
-                                    [--surface-tension S] [--log FILE]
+                                    [--surface-tension S] [--scene FILE|default] [--log FILE]
 
-Bakes ``samples/two_paints.toml`` on the gallery's UV sphere (64 x 32) and on spot
+Bakes ``samples/two_paints.toml`` (or ``--scene``: a scene file, or ``default``, the scene of
+``flowtex bake mesh.obj``) on the gallery's UV sphere (64 x 32) and on spot
 (``$FLOWTEX_TEST_MESHES/spot_triangulated.obj``, default /work/shared/meshes) on the CPU, frame by
 frame in memory (no PNGs), and prints per frame:
 
@@ -13,6 +14,12 @@ frame in memory (no PNGs), and prints per frame:
   components through their 8 neighbours in the image; a *speck* is a component of fewer than
   256 texels (the area of a 16 x 16 patch). The speck share is the specks' texels over all
   covered texels. A speck cut by a UV seam counts as its pieces.
+- ``hole``: the hole share of the colour map. A *hole* is a texel of the texel map's own that is
+  not covered and is enclosed by covered texels within its island (its 4-connected component of
+  uncovered texels reaches neither the image's border nor a texel off the islands): a pinhole
+  or a dry patch inside the sheet. The hole share is the holes' texels over the covered texels.
+  (The stain is no reference for it: it keeps where paint has been, so it is solid where the
+  sheet has opened since.)
 - ``lane``: the lane peak of the stain. Each image row of the stain's alpha within the rows
   the stain reaches is a signal along u; their power spectra (mean removed, Hann window) are
   averaged over the rows, and the lane peak is the largest power at wavelengths of 4 to 64
@@ -31,7 +38,7 @@ frame in memory (no PNGs), and prints per frame:
   largest s is below 0.9 (a saturated stain hides beads), of s at the path's first sample (one
   substep after the junction with the last frame's piece) minus s at its middle sample. A mark
   blended once along a straight run gives 0 but for noise; a double blend where two frames'
-  pieces meet gives a positive bead. (Two fluids needed, as in two_paints.)
+  pieces meet gives a positive bead. (Two fluids needed, as in two_paints; 0 with one.)
 
 It runs the library's own seeding, simulation and baker, so it measures whatever the branch does.
 The table's last lines give each measure's largest and mean value over the frames.
@@ -59,6 +66,7 @@ from flowtex.images import srgb_to_linear  # noqa: E402
 from flowtex.mesh_io import load_mesh  # noqa: E402
 from flowtex.particles import seed_particles  # noqa: E402
 from flowtex.primitives import uv_sphere  # noqa: E402
+from flowtex.scene import default_scene  # noqa: E402
 from flowtex.scene_file import load_scene  # noqa: E402
 from flowtex.simulation import Simulation  # noqa: E402
 from flowtex.surface import Surface  # noqa: E402
@@ -79,6 +87,16 @@ def speck_share(alpha: np.ndarray, own_texels: np.ndarray) -> float:
         return 0.0
     sizes = np.bincount(labels.ravel())[1:]
     return float(sizes[sizes < SPECK_TEXELS].sum() / sizes.sum())
+
+
+def hole_share(alpha: np.ndarray, own_texels: np.ndarray) -> float:
+    """Holes' texels over covered texels (see the module's docstring); 0 where nothing is covered."""
+    covered = (alpha >= COVERED_ALPHA) & own_texels
+    if not covered.any():
+        return 0.0
+    # texels off the islands are open ground: a gap that reaches them is the sheet's edge, not a hole
+    holes = scipy.ndimage.binary_fill_holes(covered) & ~covered & own_texels
+    return float(holes.sum() / covered.sum())
 
 
 def lane_peak(stain_alpha: np.ndarray) -> tuple[float, float]:
@@ -118,6 +136,8 @@ def trail_measures(stain: np.ndarray, paths: list[tuple[np.ndarray, np.ndarray]]
         return 0.0, 0.0
     texels = stain[row[:, moved], col[:, moved]]  # (S, moving particles, 4)
     gap = float(np.mean(texels[..., 3] == 0))
+    if len(dyes) < 2:
+        return gap, 0.0
     own = dyes[particle_fluid[moved]]
     other = dyes[1 - particle_fluid[moved]]
     across = own - other
@@ -163,10 +183,11 @@ def measure(name: str, mesh, scene, frames: int) -> list[dict]:
         lane, lane_px = lane_peak(images["stain"][..., 3].astype(np.float64) / 255.0)
         gap, bead = trail_measures(images["stain"], last_paths, face_uvs, particle_fluid, dyes) \
             if last_paths else (0.0, 0.0)
-        rows.append({"mesh": name, "frame": frame, "speck": speck_share(alpha, own), "lane": lane, "lane_px": lane_px,
+        rows.append({"mesh": name, "frame": frame, "speck": speck_share(alpha, own), "hole": hole_share(alpha, own),
+                     "lane": lane, "lane_px": lane_px,
                      "gap": gap, "bead": bead, "seconds": time.perf_counter() - started})
         r = rows[-1]
-        print(f"{name:6s} {frame:5d} {r['speck']:7.3f} {r['lane']:6.1f} {r['lane_px']:7.1f} {r['gap']:7.4f} "
+        print(f"{name:6s} {frame:5d} {r['speck']:7.3f} {r['hole']:7.3f} {r['lane']:6.1f} {r['lane_px']:7.1f} {r['gap']:7.4f} "
               f"{r['bead']:7.3f} {r['seconds']:6.1f}", flush=True)
     return rows
 
@@ -180,9 +201,11 @@ def main() -> None:
                         "20 keeps all the fluid on the surface (no drips)")
     parser.add_argument("--surface-tension", type=float, help="every fluid's surface_tension [N] (default: the "
                         "scene's)")
+    parser.add_argument("--scene", default=str(REPO / "samples" / "two_paints.toml"),
+                        help="scene file, or default: the scene of flowtex bake mesh.obj")
     parser.add_argument("--log", type=Path)
     args = parser.parse_args()
-    scene = load_scene(REPO / "samples" / "two_paints.toml")
+    scene = default_scene() if args.scene == "default" else load_scene(Path(args.scene))
     scene = dataclasses.replace(scene, resolution=args.resolution, maps=("color", "stain", "wetness"))
     if args.adhesion is not None:
         scene = dataclasses.replace(scene, fluids=[dataclasses.replace(f, adhesion=args.adhesion) for f in scene.fluids])
@@ -190,7 +213,7 @@ def main() -> None:
         scene = dataclasses.replace(scene, fluids=[dataclasses.replace(f, surface_tension=args.surface_tension)
                                                    for f in scene.fluids])
     meshes_dir = Path(os.environ.get("FLOWTEX_TEST_MESHES", "/work/shared/meshes"))
-    print(f"{'mesh':6s} {'frame':>5s} {'speck':>7s} {'lane':>6s} {'lane_px':>7s} {'gap':>7s} {'bead':>7s} "
+    print(f"{'mesh':6s} {'frame':>5s} {'speck':>7s} {'hole':>7s} {'lane':>6s} {'lane_px':>7s} {'gap':>7s} {'bead':>7s} "
           f"{'s':>6s}")
     rows = []
     for name in args.meshes.split(","):
@@ -198,14 +221,14 @@ def main() -> None:
         rows += measure(name, mesh, scene, args.frames)
     for name in args.meshes.split(","):
         mine = [r for r in rows if r["mesh"] == name]
-        for key in ("speck", "lane", "gap", "bead"):
+        for key in ("speck", "hole", "lane", "gap", "bead"):
             values = np.array([r[key] for r in mine[1:]] or [0.0])
             print(f"{name:6s} {key:7s} max {values.max():8.4f} mean {values.mean():8.4f} (frames 2-{len(mine)})")
     if args.log:
         args.log.parent.mkdir(parents=True, exist_ok=True)
         args.log.write_text(json.dumps({"machine": platform.processor() or platform.machine(),
                                         "cpus": os.cpu_count(), "frames": args.frames, "adhesion": args.adhesion,
-                                        "surface_tension": args.surface_tension,
+                                        "surface_tension": args.surface_tension, "scene": args.scene,
                                         "resolution": args.resolution, "rows": rows}, indent=1))
 
 
