@@ -1,0 +1,99 @@
+"""Pinholes in a fresh pour (issue 17): the colour map's hole share of a sheet that starts at rest.
+
+    python benchmarks/fresh_pour_holes.py [--frames 12] [--particles 3000] [--resolution 256]
+                                          [--surface-tension S] [--packed] [--log FILE]
+
+The default paint (flowtex.scene.paint: surface tension 1 N, adhesion 5 m/s^2, viscosity 0.002
+m^2/s) is poured as a square over the middle of a plane (UV 0.2 to 0.8) with gravity into the
+plane, so nothing runs: whatever opens in the sheet is the sheet's own doing. Per frame it prints
+the hole share of the colour map (``paint_look.hole_share``: uncovered texels enclosed by the
+sheet within its island, over the covered texels) and the particles' median density over the
+rest density.
+
+``--packed`` starts the sheet at the density its tension packs it to: the cohesion's bulk virial
+in the hexagonal packing a film at rest takes is about -6.8 sigma / h (flowtex/tension.py's
+docstring, measured), which the equation of state takes up only above rest density, so a film at
+rest lies at rho0 (1 + 6.8 sigma / (h k rho0)); the masses are scaled so that the median starting
+density is that. Without it the masses make the 75th percentile the rest density
+(flowtex/particles.py), and the Poisson-disk sheet's median starts about 9% below it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+from paint_look import hole_share  # noqa: E402
+
+from flowtex.baker import Baker  # noqa: E402
+from flowtex.particles import seed_particles, unit_mass_density  # noqa: E402
+from flowtex.primitives import plane  # noqa: E402
+from flowtex.scene import Scene, Source, paint  # noqa: E402
+from flowtex.simulation import Simulation  # noqa: E402
+from flowtex.surface import Surface  # noqa: E402
+from flowtex.texels import build_bake_texel_map  # noqa: E402
+
+# the cohesion's bulk virial pressure in a film packed hexagonally, in units of sigma / h (flowtex/tension.py)
+PACKED_VIRIAL = 6.8
+
+
+def measure(frames: int, particles: int, resolution: int, surface_tension: float, packed: bool) -> list[dict]:
+    scene = Scene(fluids=[paint(surface_tension=surface_tension, source=Source(kind="uv_rect", rect=(0.2, 0.2, 0.8, 0.8)))],
+                  particle_count=particles, gravity=(0.0, 0.0, -9.81), resolution=resolution, maps=("color",))
+    mesh = plane(size=1.0, divisions=8)
+    surface = Surface.from_mesh(mesh, device="cpu")
+    model, state = seed_particles(surface, scene)
+    fluid = model.host_fluid
+    if packed:
+        sigma = surface_tension / model.meters_per_simulation_unit**3
+        target = 1.0 + PACKED_VIRIAL * sigma / (model.smoothing_length * fluid.stiffness[0] * fluid.rest_density[0])
+        unit = unit_mass_density(state.particle_x.numpy(), surface.host_face_normal[state.particle_face.numpy()],
+                                 model.smoothing_length)
+        fluid.mass[:] = target * fluid.rest_density / np.median(unit)
+        model.fluid_mass.assign(fluid.mass.astype(np.float32))
+    simulation = Simulation(surface, model, state, scene)
+    texel_map = build_bake_texel_map(mesh, resolution, device="cpu")
+    baker = Baker(surface, model, texel_map, scene, mesh)
+    own = np.zeros(resolution * resolution, dtype=bool)
+    own[texel_map.covered.numpy()] = True
+    own = own.reshape(resolution, resolution)
+    rows = []
+    for frame in range(1, frames + 1):
+        if frame > 1:
+            simulation.advance_frame(frame)
+        alpha = baker.bake(simulation.state)["color"][..., 3]
+        density = float(np.median(simulation.state.particle_rho.numpy()) / fluid.rest_density[0])
+        rows.append({"frame": frame, "hole": hole_share(alpha, own), "median_density": density})
+        print(f"{frame:5d} {rows[-1]['hole']:7.4f} {density:8.3f}", flush=True)
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--frames", type=int, default=12)
+    parser.add_argument("--particles", type=int, default=3000)
+    parser.add_argument("--resolution", type=int, default=256)
+    parser.add_argument("--surface-tension", type=float, default=1.0)
+    parser.add_argument("--packed", action="store_true")
+    parser.add_argument("--log", type=Path)
+    args = parser.parse_args()
+    print(f"{'frame':>5s} {'hole':>7s} {'rho/rho0':>8s}")
+    rows = measure(args.frames, args.particles, args.resolution, args.surface_tension, args.packed)
+    if args.log:
+        args.log.parent.mkdir(parents=True, exist_ok=True)
+        args.log.write_text(json.dumps({"machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+                                        **{k: v for k, v in vars(args).items() if k != "log"}, "rows": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
