@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.ndimage
 
 from flowtex.baker import COVERAGE_EDGE, Baker
 from flowtex.images import srgb_to_linear
@@ -185,3 +186,24 @@ def test_a_sheet_running_over_the_surface_leaves_no_marks_a_frame_apart(device):
     frame_bin = int(np.argmin(np.abs(frequency - 1.0 / (step * h))))
     assert 3 <= frame_bin <= len(amplitude) - 3 and np.all(stain[across][inside, 3] > 0.99)
     assert amplitude[frame_bin - 1:frame_bin + 2].max() < 0.005
+
+
+def test_a_fresh_pour_covers_every_texel_inside_its_sheet():
+    """The colour map of a sheet as it is poured (Poisson-disk particles, h two spacings, before
+    any step): every texel inside it is covered, none enclosed by the sheet is left out. The
+    kernel's reach and the coverage's edges leave no pinhole of the splat's making: the holes a
+    fresh pour of paint with surface tension shows from its second frame are the particles'
+    (the sheet packing under its tension, docs/ACCURACY.md, "Pinholes in a fresh pour")."""
+    scene = Scene(fluids=[Fluid(name="paint", source=Source(kind="uv_rect", rect=(0.2, 0.2, 0.8, 0.8)))],
+                  particle_count=3000, resolution=256, maps=("color",))
+    mesh = plane(size=1.0, divisions=8)
+    surface = Surface.from_mesh(mesh, device="cpu")
+    particles, state = seed_particles(surface, scene)
+    texel_map = build_texel_map(mesh.face_uvs, 256, device="cpu")
+    alpha = Baker(surface, particles, texel_map, scene, mesh).bake(state)["color"][..., 3]
+    covered = alpha >= 128
+    assert not (scipy.ndimage.binary_fill_holes(covered) & ~covered).any()
+    # a smoothing length inside the square's edges (UV 0.2 to 0.8) every texel is covered
+    inset = math.ceil(particles.smoothing_length / (surface.stats.diagonal / math.sqrt(2)) * 256)
+    inner = covered[round(0.2 * 256) + inset:round(0.8 * 256) - inset, round(0.2 * 256) + inset:round(0.8 * 256) - inset]
+    assert inner.size > 0.5 * (0.6 * 256) ** 2 and inner.all()
