@@ -155,9 +155,9 @@ vector components, and the map from field texels to faces."""
 FILM_TEXEL_BYTES = 8 * 5
 """A film scene's residue per texel of every tile: ``State.texel_film``'s five float64 columns
 (flowtex.film.FILM_COLUMNS), on the device, and once more on the host in each checkpoint."""
-FILM_MAPS_BYTES = 4 + 8 + 4 * 5
+FILM_MAPS_BYTES = 4 + 8 + 4 * 6
 """The baker's view of the film per covered texel (flowtex.film.FilmMaps): the texel's index and
-area, and five float32/int32 maps."""
+area, and six float32/int32 maps."""
 FILM_SLOPE_TEXEL_BYTES = 4 + 4 + 12
 """With a normal map, the residue's slope per covered texel (flowtex.baker's residue blocks): the
 texel's block, its area and its slope."""
