@@ -42,7 +42,7 @@ import numpy as np
 import PIL.Image
 import warp as wp
 
-from flowtex.budget import RESIDUE_BLOCK_LENGTH
+from flowtex.budget import RESIDUE_BLOCK_LENGTH, trail_slices_at_once
 from flowtex.images import SRGB8_OF_LINEAR12, MapFile, linear_to_srgb8, srgb_to_linear
 from flowtex.mesh_io import MeshData
 from flowtex.particles import ParticleModel
@@ -355,7 +355,7 @@ def add_slopes(residue_slope: wp.array(dtype=wp.vec3), texel_slope: wp.array(dty
 
 
 @wp.kernel
-def splat_trail_slice(
+def splat_trail_slices(
     cells: TexelCellsArrays,
     trail_start: wp.array(dtype=wp.vec3),
     trail_end: wp.array(dtype=wp.vec3),
@@ -363,42 +363,67 @@ def splat_trail_slice(
     particle_face: wp.array(dtype=wp.int32),
     particle_fluid: wp.array(dtype=wp.int32),
     face_normal: wp.array(dtype=wp.vec3),
-    slice_start: float,
-    slice_end: float,
+    slice_count: int,
+    first_slice: int,
+    end_slice: int,
     radius: float,
     poly6: float,
-    per_fluid: int,
-    texel_slice: wp.array(dtype=float),
-    texel_slice_fluid: wp.array2d(dtype=float),
+    texel_slices: wp.array3d(dtype=float),
 ):
-    """The fluid fraction a texel saw in one slice of the time from the last frame to this one,
-    from ``slice_start`` to ``slice_end`` of the way (each particle on the straight line
-    between where it was and where it is): :math:`\\sum_j (m_j / \\rho_{0,j}) W_{poly6}(d_j)`,
-    d_j the distance from x_t to the piece of path particle j ran in the slice; per fluid when
-    ``per_fluid``. For a lone particle the largest over the slices is its kernel at its closest
+    """The fluid fraction a texel saw in each slice k = ``first_slice`` .. ``end_slice`` - 1 of the
+    ``slice_count`` slices of the time from the last frame to this one, each particle on the
+    straight line between where it was and where it is and slice k the k-th of as many equal
+    pieces of its path: :math:`\\sum_j (m_j / \\rho_{0,j}) W_{poly6}(d_j)`, d_j the distance
+    from x_t to the piece particle j ran in the slice, into ``texel_slices[t, k - first_slice, f]``
+    per fluid f. For a lone particle the largest over the slices is its kernel at its closest
     pass, exactly; where many particles pass, the slices (at most TRAIL_SLICE_LENGTH h of path)
-    keep the sum near the fraction at any one instant."""
+    keep the sum near the fraction at any one instant.
+
+    Each particle visits the texels around its path over these slices once. A texel at distance
+    c across the path from its foot, at a along it, is d = sqrt(c^2 + g^2) from slice k's piece
+    [k l, (k + 1) l] (l its length), g the gap from a to the piece (0 over it), so the pieces
+    within reach are those overlapping a +- sqrt(h^2 - c^2), and W takes h^2 - d^2 straight
+    from c^2 and g^2."""
     p = wp.tid()
     volume = trail_volume[p]
     if volume <= 0.0:
         return
-    path = trail_end[p] - trail_start[p]
-    a = trail_start[p] + slice_start * path
-    b = trail_start[p] + slice_end * path
+    start = trail_start[p]
+    path = trail_end[p] - start
+    length = wp.length(path)
+    piece = length / float(slice_count)
+    direction = wp.vec3(0.0)
+    if length > 0.0:
+        direction = path / length
+    a = start + (float(first_slice) * piece) * direction
+    b = start + (float(end_slice) * piece) * direction
     n = face_normal[particle_face[p]]
+    fluid = particle_fluid[p]
+    radius_sq = radius * radius
     lo = cell_of(wp.min(a, b) - wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
     hi = cell_of(wp.max(a, b) + wp.vec3(radius), cells.origin, cells.inv_cell, cells.dims)
     for i in range(lo[0], hi[0] + 1):
         for j in range(lo[1], hi[1] + 1):
             row = (i * cells.dims[1] + j) * cells.dims[2]
             for t in range(cells.cell_start[row + lo[2]], cells.cell_start[row + hi[2] + 1]):
-                r = distance_to_segment(cells.texel_x[t], a, b)
-                if r < radius and wp.dot(n, cells.texel_normal[t]) >= FACING_COS:
-                    w = volume * w_poly6(r, radius, poly6)
-                    if per_fluid:
-                        wp.atomic_add(texel_slice_fluid, t, particle_fluid[p], w)
-                    else:
-                        wp.atomic_add(texel_slice, t, w)
+                offset = cells.texel_x[t] - start
+                along = wp.dot(offset, direction)
+                across = offset - along * direction
+                across_sq = wp.dot(across, across)
+                if across_sq >= radius_sq or wp.dot(n, cells.texel_normal[t]) < FACING_COS:
+                    continue
+                nearest = first_slice
+                farthest = end_slice - 1
+                if piece > 0.0:
+                    # (clamped before the cast: a piece of almost no length reaches every slice)
+                    half = wp.sqrt(radius_sq - across_sq)
+                    nearest = wp.max(nearest, int(wp.floor(wp.clamp((along - half) / piece, -1.0, float(slice_count)))))
+                    farthest = wp.min(farthest, int(wp.floor(wp.clamp((along + half) / piece, -1.0, float(slice_count)))))
+                for k in range(nearest, farthest + 1):
+                    gap = wp.max(0.0, wp.max(float(k) * piece - along, along - float(k + 1) * piece))
+                    q = radius_sq - across_sq - gap * gap
+                    if q > 0.0:
+                        wp.atomic_add(texel_slices, t, k - first_slice, fluid, volume * poly6 * q * q * q)
 
 
 @wp.kernel
@@ -624,39 +649,57 @@ def lay_stain(
             stain_passage[t, f] = 0.0
 
 
+@wp.func
+def ran_over(texel_slices: wp.array3d(dtype=float), slice_count: int, t: int):
+    """Whether any particle that ran marked texel ``t`` in the first ``slice_count`` slices."""
+    for k in range(slice_count):
+        for f in range(texel_slices.shape[2]):
+            if texel_slices[t, k, f] != 0.0:
+                return True
+    return False
+
+
 @wp.kernel(module=COMPOSE_MODULE)
-def take_trail_slice(
-    texel_slice: wp.array(dtype=float),
-    texel_slice_fluid: wp.array2d(dtype=float),
+def take_trail_slices(
+    texel_slices: wp.array3d(dtype=float),
+    slice_count: int,
     texel_steady: wp.array(dtype=float),
     texel_steady_fluid: wp.array2d(dtype=float),
     fluid_color: wp.array(dtype=wp.vec3),
     per_fluid: int,
     with_stain: int,
+    texel_slice_fluid: wp.array2d(dtype=float),
     texel_trail: wp.array(dtype=float),
     stain: wp.array(dtype=wp.vec4),
     stain_passage: wp.array2d(dtype=float),
 ):
-    """One slice of the trail taken in: the trail, the most fluid a texel saw since the last
-    frame, takes the slice's fraction (the particles that ran in it and those that held
-    steady, summed over the fluids with several) where it is more, the stain is laid
-    (:func:`lay_stain`), and the slice's sums are cleared for the next."""
+    """The first ``slice_count`` slices of the trail (``texel_slices``, per texel, slice and
+    fluid) taken in, in time order: for each, the trail, the most fluid a texel saw since the
+    last frame, takes the slice's fraction (the particles that ran in it and those that held
+    steady, summed over the fluids, each fluid's in ``texel_slice_fluid`` with several) where it
+    is more, the stain is laid (:func:`lay_stain`), and the slice's sums are cleared for the
+    next. A texel no running particle marked in these slices sees the steady particles'
+    fraction in each, and taking the same fraction again changes nothing (the trail and alpha
+    keep their maximum, each fluid lays only what it covers beyond the most it covered in the
+    passage), so it takes one."""
     t = wp.tid()
-    fraction = float(0.0)
-    if per_fluid:
-        for f in range(texel_slice_fluid.shape[1]):
-            texel_slice_fluid[t, f] = texel_slice_fluid[t, f] + texel_steady_fluid[t, f]
-            fraction += texel_slice_fluid[t, f]
-    else:
-        fraction = texel_slice[t] + texel_steady[t]
-    texel_trail[t] = wp.max(texel_trail[t], fraction)
-    if with_stain:
-        lay_stain(t, fraction, texel_slice_fluid, fluid_color, per_fluid, stain, stain_passage)
-    if per_fluid:
-        for f in range(texel_slice_fluid.shape[1]):
-            texel_slice_fluid[t, f] = 0.0
-    else:
-        texel_slice[t] = 0.0
+    takes = int(1)
+    if ran_over(texel_slices, slice_count, t):
+        takes = slice_count
+    for k in range(takes):
+        fraction = float(0.0)
+        if per_fluid:
+            for f in range(texel_slices.shape[2]):
+                share = texel_slices[t, k, f] + texel_steady_fluid[t, f]
+                texel_slice_fluid[t, f] = share
+                fraction += share
+                texel_slices[t, k, f] = 0.0
+        else:
+            fraction = texel_slices[t, k, 0] + texel_steady[t]
+            texel_slices[t, k, 0] = 0.0
+        texel_trail[t] = wp.max(texel_trail[t], fraction)
+        if with_stain:
+            lay_stain(t, fraction, texel_slice_fluid, fluid_color, per_fluid, stain, stain_passage)
 
 
 @wp.kernel(module=COMPOSE_MODULE)
@@ -1022,7 +1065,11 @@ class Baker:
         self.texel_fluid_fraction = per_texel(self.per_fluid, wp.float32, fluids)
         self.texel_velocity = per_texel(self.with_velocity, wp.vec3)
         self.texel_trail = per_texel(self.with_trail, wp.float32)
-        self.texel_slice = per_texel(self.with_trail, wp.float32)
+        # each fluid's fraction in as many slices of the trail as are swept at once (see
+        # _sweep_trail), and with several fluids the one being taken in
+        self.slices_at_once = trail_slices_at_once(self.texel_count, fluids) if self.with_trail else 1
+        self.texel_slices = wp.zeros((self.texel_count, self.slices_at_once, fluids) if self.with_trail else (1, 1, 1),
+                                     dtype=wp.float32, device=device)
         self.texel_slice_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)
         self.texel_steady = per_texel(self.with_trail and not self.per_fluid, wp.float32)
         self.texel_steady_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)
@@ -1181,9 +1228,9 @@ class Baker:
             raise FlowtexError("baker: the scene leaves a film but the state has none; build the state's "
                                "Simulation first (it attaches the film's arrays)")
         device = self.device
+        # (the trail's slices need no clearing: each is cleared as it is taken in)
         for accumulator in (self.texel_fraction, self.texel_fluid_fraction, self.texel_velocity, self.texel_trail,
-                            self.texel_slope, self.texel_slice, self.texel_slice_fluid, self.texel_steady,
-                            self.texel_steady_fluid, self.trail_length_max):
+                            self.texel_slope, self.texel_steady, self.texel_steady_fluid, self.trail_length_max):
             accumulator.zero_()
         if self.with_trail and self._first_bake:
             self.previous_x.assign(state.particle_x)
@@ -1221,27 +1268,35 @@ class Baker:
 
     def _sweep_trail(self, state: State) -> None:
         """The trail over the slices of the time since the last frame, and the stain laid slice
-        by slice (see :meth:`gather`)."""
+        by slice (see :meth:`gather`), ``slices_at_once`` slices a launch: each particle's path
+        over them is walked once, and each texel takes them in one after the other."""
         longest = float(self.trail_length_max.numpy()[0])
         slices = max(1, min(TRAIL_SLICES_MAX, math.ceil(longest / (TRAIL_SLICE_LENGTH * self.radius))))
-        for k in range(slices):
-            wp.launch(splat_trail_slice, dim=self.particles.particle_count,
+        for first in range(0, slices, self.slices_at_once):
+            end = min(slices, first + self.slices_at_once)
+            wp.launch(splat_trail_slices, dim=self.particles.particle_count,
                       inputs=[self.cells.arrays, self.trail_start, self.trail_end, self.trail_volume,
                               state.particle_face, self.particles.particle_fluid, self.surface.face_normal,
-                              k / slices, (k + 1) / slices, self.radius, self._poly6, int(self.per_fluid)],
-                      outputs=[self.texel_slice, self.texel_slice_fluid], device=self.device)
-            self.take_trail_slice()
+                              slices, first, end, self.radius, self._poly6],
+                      outputs=[self.texel_slices], device=self.device)
+            self._take_trail_slices(end - first)
 
-    def take_trail_slice(self) -> None:
-        """Takes the slice of the trail in ``texel_slice`` (``texel_slice_fluid`` with several
-        fluids) into the trail and the stain, and clears it; see :func:`take_trail_slice`."""
-        stand_in = self.texel_slice_fluid
-        wp.launch(take_trail_slice, dim=self.texel_count,
-                  inputs=[self.texel_slice, self.texel_slice_fluid, self.texel_steady, self.texel_steady_fluid,
-                          self.fluid_color, int(self.per_fluid),
-                          int(self.stain is not None)],
-                  outputs=[self.texel_trail, self.stain if self.stain is not None else self._no_stain,
-                           self.stain_passage if self.stain_passage is not None else stand_in],
+    def take_trail_slice(self, fluid_fraction: np.ndarray) -> None:
+        """Takes one slice of the trail in which each texel saw ``fluid_fraction`` of each fluid
+        (shape (K, fluids), in the baker's texel order) into the trail and the stain, as
+        :meth:`gather` takes each slice it sweeps."""
+        first = self.texel_slices.numpy()
+        first[:, 0, :] = fluid_fraction.reshape(self.texel_count, -1)
+        self.texel_slices.assign(first)
+        self._take_trail_slices(1)
+
+    def _take_trail_slices(self, count: int) -> None:
+        wp.launch(take_trail_slices, dim=self.texel_count,
+                  inputs=[self.texel_slices, count, self.texel_steady, self.texel_steady_fluid, self.fluid_color,
+                          int(self.per_fluid), int(self.stain is not None)],
+                  outputs=[self.texel_slice_fluid, self.texel_trail,
+                           self.stain if self.stain is not None else self._no_stain,
+                           self.stain_passage if self.stain_passage is not None else self.texel_slice_fluid],
                   device=self.device)
 
     def _volume_inputs(self, state: State) -> list:

@@ -116,8 +116,13 @@ CELL_SORT_BYTES = 24 + 24 + 24 + 8 + 8 + 8
 their float64 copy, cell indices, linear cell and order (int64)."""
 
 TRAIL_BYTES = 4 + 4
-"""The trail accumulator and the fraction of one of its slices per covered texel on the device,
-which stain and wetness share."""
+"""The trail accumulator and, with one fluid, the fraction of the particles that held steady
+(per fluid with several, counted with the shares) per covered texel on the device, which stain
+and wetness share; the slices the trail is swept in are counted apart (``trail_slices_at_once``)."""
+
+TRAIL_SLICE_BUFFER_BYTES = 64 << 20
+"""The trail's slices are swept as many at a time as their per-texel fractions fit in this many
+bytes (flowtex.baker), at least one: each launch walks a particle's piece of path over them once."""
 
 MAP_TEXEL_BYTES = {
     # (device bytes per covered texel, bytes per image texel per frame)
@@ -218,11 +223,14 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
     covered = int(math.ceil(min(max(covered_fraction, 0.0), 1.0) * texels))
     fluids = len(scene.fluids)
     maps = set(scene.maps)
-    # dye shares per fluid, for the current frame and (with stain or wetness) in a slice of the
-    # trail, and with a stain the most each fluid covered in the passage under way
+    # dye shares per fluid, for the current frame and (with stain or wetness) of the particles
+    # that held steady along the trail, and with a stain the most each fluid covered in the
+    # passage under way
     shares = fluids if fluids > 1 else 0
     trail = bool({"stain", "wetness", "roughness"} & maps)
-    device_per_covered = BAKER_TEXEL_BYTES + 4 * shares * (1 + 2 * trail + ("stain" in maps))
+    device_per_covered = BAKER_TEXEL_BYTES + 4 * shares * (1 + trail + ("stain" in maps))
+    if shares and trail:
+        device_per_covered -= 4  # TRAIL_BYTES' steady fraction is per fluid, in the shares
     image_bytes = 0
     for name in maps:
         device_bytes, image = MAP_TEXEL_BYTES[name]
@@ -243,7 +251,8 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
         "solver_scratch": solver_scratch,
         "particle_host": particles * HOST_PARTICLE_BYTES,
         "texel_map": texels * TEXEL_MAP_BYTES + 4 * covered,
-        "baker_texels": covered * device_per_covered + texels * BAKER_IMAGE_SOURCE_BYTES,
+        "baker_texels": covered * device_per_covered + texels * BAKER_IMAGE_SOURCE_BYTES
+        + (trail_slice_bytes(covered, fluids) if trail else 0),
         "baker_host": covered * BAKER_HOST_BYTES,
         "frame_images": texels * image_bytes,
         "images": texels * image_bytes * FRAMES_IN_FLIGHT,
@@ -262,6 +271,20 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
     }
     largest = max(scratch, key=scratch.get)
     return {**lasting, largest: scratch[largest]}
+
+
+def trail_slices_at_once(covered: int, fluids: int) -> int:
+    """How many of the trail's slices the baker sweeps at a time: as many as fit in
+    TRAIL_SLICE_BUFFER_BYTES at a float32 fraction per covered texel and fluid, from one to
+    the most a frame has (flowtex.baker.TRAIL_SLICES_MAX)."""
+    from flowtex.baker import TRAIL_SLICES_MAX
+
+    return max(1, min(TRAIL_SLICES_MAX, TRAIL_SLICE_BUFFER_BYTES // (4 * max(covered, 1) * max(fluids, 1))))
+
+
+def trail_slice_bytes(covered: int, fluids: int) -> int:
+    """The device bytes of the trail's slices swept at a time (``trail_slices_at_once``)."""
+    return 4 * covered * max(fluids, 1) * trail_slices_at_once(covered, fluids)
 
 
 def residue_blocks(scene: Scene, covered: int) -> int:

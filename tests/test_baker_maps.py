@@ -56,8 +56,7 @@ def compose(baker: Baker, **accumulators) -> dict[str, np.ndarray]:
 
 def lay_stain(baker: Baker, fraction: np.ndarray, fluid_fraction: np.ndarray) -> None:
     """Lays the stain of one slice of a trail whose fluid fractions are given per image texel."""
-    baker.texel_slice_fluid.assign(per_texel(baker, fluid_fraction.astype(np.float32)))
-    baker.take_trail_slice()
+    baker.take_trail_slice(per_texel(baker, fluid_fraction.astype(np.float32)))
 
 
 def expected_image(baker: Baker, island_values: np.ndarray, background) -> np.ndarray:
