@@ -369,13 +369,14 @@ def splat_trail_slices(
     radius: float,
     poly6: float,
     texel_slices: wp.array3d(dtype=float),
+    texel_ran_over: wp.array(dtype=wp.uint8),
 ):
     """The fluid fraction a texel saw in each slice k = ``first_slice`` .. ``end_slice`` - 1 of the
     ``slice_count`` slices of the time from the last frame to this one, each particle on the
     straight line between where it was and where it is and slice k the k-th of as many equal
     pieces of its path: :math:`\\sum_j (m_j / \\rho_{0,j}) W_{poly6}(d_j)`, d_j the distance
     from x_t to the piece particle j ran in the slice, into ``texel_slices[t, k - first_slice, f]``
-    per fluid f. For a lone particle the largest over the slices is its kernel at its closest
+    per fluid f, and 1 into ``texel_ran_over`` of each texel it adds to. For a lone particle the largest over the slices is its kernel at its closest
     pass, exactly; where many particles pass, the slices (at most TRAIL_SLICE_LENGTH h of path)
     keep the sum near the fraction at any one instant.
 
@@ -424,6 +425,7 @@ def splat_trail_slices(
                     q = radius_sq - across_sq - gap * gap
                     if q > 0.0:
                         wp.atomic_add(texel_slices, t, k - first_slice, fluid, volume * poly6 * q * q * q)
+                        texel_ran_over[t] = wp.uint8(1)
 
 
 @wp.kernel
@@ -649,20 +651,11 @@ def lay_stain(
             stain_passage[t, f] = 0.0
 
 
-@wp.func
-def ran_over(texel_slices: wp.array3d(dtype=float), slice_count: int, t: int):
-    """Whether any particle that ran marked texel ``t`` in the first ``slice_count`` slices."""
-    for k in range(slice_count):
-        for f in range(texel_slices.shape[2]):
-            if texel_slices[t, k, f] != 0.0:
-                return True
-    return False
-
-
 @wp.kernel(module=COMPOSE_MODULE)
 def take_trail_slices(
     texel_slices: wp.array3d(dtype=float),
     slice_count: int,
+    texel_ran_over: wp.array(dtype=wp.uint8),
     texel_steady: wp.array(dtype=float),
     texel_steady_fluid: wp.array2d(dtype=float),
     fluid_color: wp.array(dtype=wp.vec3),
@@ -678,14 +671,15 @@ def take_trail_slices(
     last frame, takes the slice's fraction (the particles that ran in it and those that held
     steady, summed over the fluids, each fluid's in ``texel_slice_fluid`` with several) where it
     is more, the stain is laid (:func:`lay_stain`), and the slice's sums are cleared for the
-    next. A texel no running particle marked in these slices sees the steady particles'
+    next. A texel no running particle marked in these slices (``texel_ran_over`` 0) sees the steady particles'
     fraction in each, and taking the same fraction again changes nothing (the trail and alpha
     keep their maximum, each fluid lays only what it covers beyond the most it covered in the
     passage), so it takes one."""
     t = wp.tid()
     takes = int(1)
-    if ran_over(texel_slices, slice_count, t):
+    if texel_ran_over[t] != wp.uint8(0):
         takes = slice_count
+        texel_ran_over[t] = wp.uint8(0)
     for k in range(takes):
         fraction = float(0.0)
         if per_fluid:
@@ -1071,6 +1065,7 @@ class Baker:
         self.texel_slices = wp.zeros((self.texel_count, self.slices_at_once, fluids) if self.with_trail else (1, 1, 1),
                                      dtype=wp.float32, device=device)
         self.texel_slice_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)
+        self.texel_ran_over = per_texel(self.with_trail, wp.uint8)
         self.texel_steady = per_texel(self.with_trail and not self.per_fluid, wp.float32)
         self.texel_steady_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)
         self.texel_slope = per_texel(self.with_slope, wp.vec3)
@@ -1278,7 +1273,7 @@ class Baker:
                       inputs=[self.cells.arrays, self.trail_start, self.trail_end, self.trail_volume,
                               state.particle_face, self.particles.particle_fluid, self.surface.face_normal,
                               slices, first, end, self.radius, self._poly6],
-                      outputs=[self.texel_slices], device=self.device)
+                      outputs=[self.texel_slices, self.texel_ran_over], device=self.device)
             self._take_trail_slices(end - first)
 
     def take_trail_slice(self, fluid_fraction: np.ndarray) -> None:
@@ -1292,7 +1287,7 @@ class Baker:
 
     def _take_trail_slices(self, count: int) -> None:
         wp.launch(take_trail_slices, dim=self.texel_count,
-                  inputs=[self.texel_slices, count, self.texel_steady, self.texel_steady_fluid, self.fluid_color,
+                  inputs=[self.texel_slices, count, self.texel_ran_over, self.texel_steady, self.texel_steady_fluid, self.fluid_color,
                           int(self.per_fluid), int(self.stain is not None)],
                   outputs=[self.texel_slice_fluid, self.texel_trail,
                            self.stain if self.stain is not None else self._no_stain,
