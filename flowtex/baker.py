@@ -671,7 +671,8 @@ def take_trail_slices(
     last frame, takes the slice's fraction (the particles that ran in it and those that held
     steady, summed over the fluids, each fluid's in ``texel_slice_fluid`` with several) where it
     is more, the stain is laid (:func:`lay_stain`), and the slice's sums are cleared for the
-    next. A texel no running particle marked in these slices (``texel_ran_over`` 0) sees the steady particles'
+    next (``texel_slice_fluid`` is the first slice's place, taken in already, cleared after the
+    last). A texel no running particle marked in these slices (``texel_ran_over`` 0) sees the steady particles'
     fraction in each, and taking the same fraction again changes nothing (the trail and alpha
     keep their maximum, each fluid lays only what it covers beyond the most it covered in the
     passage), so it takes one."""
@@ -685,15 +686,18 @@ def take_trail_slices(
         if per_fluid:
             for f in range(texel_slices.shape[2]):
                 share = texel_slices[t, k, f] + texel_steady_fluid[t, f]
+                texel_slices[t, k, f] = 0.0
                 texel_slice_fluid[t, f] = share
                 fraction += share
-                texel_slices[t, k, f] = 0.0
         else:
             fraction = texel_slices[t, k, 0] + texel_steady[t]
             texel_slices[t, k, 0] = 0.0
         texel_trail[t] = wp.max(texel_trail[t], fraction)
         if with_stain:
             lay_stain(t, fraction, texel_slice_fluid, fluid_color, per_fluid, stain, stain_passage)
+    if per_fluid:
+        for f in range(texel_slices.shape[2]):
+            texel_slice_fluid[t, f] = 0.0
 
 
 @wp.kernel(module=COMPOSE_MODULE)
@@ -1060,11 +1064,11 @@ class Baker:
         self.texel_velocity = per_texel(self.with_velocity, wp.vec3)
         self.texel_trail = per_texel(self.with_trail, wp.float32)
         # each fluid's fraction in as many slices of the trail as are swept at once (see
-        # _sweep_trail), and with several fluids the one being taken in
+        # _sweep_trail), and with several fluids the one being taken in, in the first's place
         self.slices_at_once = trail_slices_at_once(self.texel_count, fluids) if self.with_trail else 1
         self.texel_slices = wp.zeros((self.texel_count, self.slices_at_once, fluids) if self.with_trail else (1, 1, 1),
                                      dtype=wp.float32, device=device)
-        self.texel_slice_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)
+        self.texel_slice_fluid = self.texel_slices[:, 0, :] if self.per_fluid else per_texel(False, wp.float32, fluids)
         self.texel_ran_over = per_texel(self.with_trail, wp.uint8)
         self.texel_steady = per_texel(self.with_trail and not self.per_fluid, wp.float32)
         self.texel_steady_fluid = per_texel(self.with_trail and self.per_fluid, wp.float32, fluids)

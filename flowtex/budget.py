@@ -115,10 +115,11 @@ CELL_SORT_BYTES = 24 + 24 + 24 + 8 + 8 + 8
 """While the texels are sorted into cells, per covered texel: the unsorted texel_x and texel_normal,
 their float64 copy, cell indices, linear cell and order (int64)."""
 
-TRAIL_BYTES = 4 + 4
-"""The trail accumulator and, with one fluid, the fraction of the particles that held steady
-(per fluid with several, counted with the shares) per covered texel on the device, which stain
-and wetness share; the slices the trail is swept in are counted apart (``trail_slices_at_once``)."""
+TRAIL_BYTES = 4 + 4 + 1
+"""The trail accumulator, with one fluid the fraction of the particles that held steady (per
+fluid with several, counted with the shares) and whether a running particle marked the texel in
+the slices being swept, per covered texel on the device, which stain and wetness share; the
+slices themselves are counted apart (``trail_slice_bytes``)."""
 
 TRAIL_SLICE_BUFFER_BYTES = 64 << 20
 """The trail's slices are swept as many at a time as their per-texel fractions fit in this many

@@ -158,3 +158,29 @@ def test_residue_blocks_estimate_is_the_bakers_count_within_a_fifth(count, resol
     baker = Baker(surface, particles, build_bake_texel_map(mesh, resolution, device="cpu"), scene, mesh)
     actual = len(baker.residue_blocks[1])
     assert budget.residue_blocks(scene, baker.texel_count) == pytest.approx(actual, rel=0.2)
+
+
+@pytest.mark.parametrize("fluids", [1, 2])
+def test_the_trail_allocates_what_the_budget_counts(fluids):
+    # the trail, the steady particles' fraction, the slices swept at once (16 here; the slice
+    # being taken in is kept in the first's place), the flags of the texels run over, and
+    # wetness's state
+    from flowtex.baker import Baker
+    from flowtex.texels import build_bake_texel_map
+
+    mesh = plane(1.0, 8)
+    scene = Scene(resolution=64, particle_count=200, maps=("wetness",),
+                  fluids=[Fluid(name=f"paint{f}") for f in range(fluids)])
+    surface = Surface.from_mesh(mesh, device="cpu")
+    particles, _ = seed_particles(surface, scene, poisson=False)
+    baker = Baker(surface, particles, build_bake_texel_map(mesh, scene.resolution, device="cpu"), scene, mesh)
+    names = ("texel_trail", "texel_steady", "texel_steady_fluid", "texel_slices", "texel_ran_over", "wetness")
+    held = sum(getattr(baker, name).capacity for name in names if getattr(baker, name).shape[0] == baker.texel_count)
+    covered_fraction = baker.texel_count / 64**2
+    counted = (budget.estimate_bake_memory(scene, len(mesh.faces), covered_fraction=covered_fraction)["baker_texels"]
+               - budget.estimate_bake_memory(replace(scene, maps=("mask",)), len(mesh.faces),
+                                             covered_fraction=covered_fraction)["baker_texels"])
+    assert baker.slices_at_once == 16 and held == counted
+    # at 8192 x 8192 the slices are swept one at a time, as many as fit in the buffer's bytes at 1024
+    assert budget.trail_slices_at_once(8192**2 // 2, 2) == 1
+    assert budget.trail_slices_at_once(1024**2 // 2, 2) == 16

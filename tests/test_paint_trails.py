@@ -185,3 +185,67 @@ def test_a_sheet_running_over_the_surface_leaves_no_marks_a_frame_apart(device):
     frame_bin = int(np.argmin(np.abs(frequency - 1.0 / (step * h))))
     assert 3 <= frame_bin <= len(amplitude) - 3 and np.all(stain[across][inside, 3] > 0.99)
     assert amplitude[frame_bin - 1:frame_bin + 2].max() < 0.005
+
+
+def slice_by_slice_trail(baker: Baker) -> None:
+    """The sweep :meth:`Baker.gather` makes after its splat, evaluated here slice by slice: each
+    slice's fluid fractions summed in float64 over the particles that ran (their pieces of path
+    and volumes as the splat left them, the kernel at each texel's distance to the slice's
+    piece of path, k/S to (k + 1)/S of the way), each taken in by :meth:`Baker.take_trail_slice`
+    in time order."""
+    h = baker.radius
+    x = baker.cells.arrays.texel_x.numpy().astype(np.float64)
+    start = baker.trail_start.numpy().astype(np.float64)
+    path = baker.trail_end.numpy().astype(np.float64) - start
+    volume = baker.trail_volume.numpy().astype(np.float64)
+    fluid = baker.particles.particle_fluid.numpy()
+    ran = volume > 0.0
+    slices = max(1, math.ceil(np.linalg.norm(path[ran], axis=1).max(initial=0.0) / (0.25 * h)))
+    for k in range(slices):
+        fraction = np.zeros((baker.texel_count, baker.particles.fluid_count))
+        for j in np.flatnonzero(ran):
+            a, b = start[j] + k / slices * path[j], start[j] + (k + 1) / slices * path[j]
+            s = np.clip((x - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+            r = np.linalg.norm(x - (a + s[:, None] * (b - a)), axis=1)
+            fraction[:, fluid[j]] += volume[j] * poly6_constant(h) * np.clip(h * h - r * r, 0.0, None) ** 3
+        baker.take_trail_slice(fraction.astype(np.float32))
+
+
+@pytest.mark.parametrize("slices_at_once", [16, 5], ids=["all_at_once", "five_at_once"])
+def test_the_trail_swept_many_slices_a_launch_is_the_slice_by_slice_trail(device, slices_at_once):
+    """Two paints, some particles still, some creeping under a slice's length, some running up to
+    3.4 smoothing lengths in a frame, crossing one another: the baker sweeps several slices a
+    launch (each particle's path over them walked once, each texel's distance to a slice's piece
+    from its distance across the path and the gap along it, and a texel nothing ran over taking
+    the steady particles' fraction once), and its trail, stain and wetness must be those of the
+    slices summed one by one from each texel's distance to each piece of path and taken in
+    order, to float32 round-off."""
+    mesh = plane(size=1.0, divisions=4)
+    surface = Surface.from_mesh(mesh, device=device)
+    fluids = [Fluid(name="red", color=RED), Fluid(name="blue", color=BLUE)]
+    scene = Scene(fluids=fluids, particle_count=24, maps=("stain", "wetness"), resolution=128)
+    h = 2.0 * SPACING
+    rng = np.random.default_rng(7)
+    before = np.column_stack([rng.uniform(-0.12, 0.12, (24, 2)), np.zeros(24)])
+    heading = rng.uniform(0.0, 2.0 * math.pi, 24)
+    run = h * np.array([0.0, 0.1, 0.2, 0.6, 1.0, 1.7, 2.5, 3.4] * 3)
+    after = before + run[:, None] * np.column_stack([np.cos(heading), np.sin(heading), np.zeros(24)])
+    fluid = np.arange(24, dtype=np.int32) % 2
+    texel_map = build_texel_map(mesh.face_uvs, scene.resolution, device=device)
+    states = []
+    for points in (before, after):
+        face, bary = faces_and_barys(surface, points)
+        model, state = particles_at(surface, scene, face, bary, fluid, SPACING)
+        states.append(state)
+    swept, reference = (Baker(surface, model, texel_map, scene, mesh) for _ in range(2))
+    swept.slices_at_once = slices_at_once
+    reference._sweep_trail = lambda state: slice_by_slice_trail(reference)
+    for baker in (swept, reference):
+        for state in states:
+            baker.bake(state)
+    # 14 slices in the second frame, and the paths mark a good part of the texels
+    assert math.ceil(run.max() / (0.25 * h)) == 14 and swept.trail_length_max.numpy()[0] == pytest.approx(run.max())
+    assert (reference.texel_trail.numpy() > 0.0).sum() > 1000 and (reference.stain.numpy()[:, 3] > 0.5).sum() > 500
+    for name in ("texel_trail", "stain", "wetness", "stain_passage"):
+        np.testing.assert_allclose(getattr(swept, name).numpy(), getattr(reference, name).numpy(), rtol=1e-5,
+                                   atol=1e-6, err_msg=name)
