@@ -179,7 +179,7 @@ def splat_particles_to_texels(
     texel's point x_t, split by fluid when ``per_fluid``, with the fraction-weighted velocity
     when ``with_velocity``; with ``with_trail`` each particle's piece of path since the last
     frame, its volume (0 where it marks nothing) and the longest piece, from which
-    :func:`splat_trail_slice` sweeps stains and wetness along the paths; a particle that ran
+    :func:`splat_trail_slices` sweeps stains and wetness along the paths; a particle that ran
     no further than ``steady_length`` instead adds its kernel at the distance from x_t to its
     whole path to ``texel_steady`` (per fluid, ``texel_steady_fluid``), which every slice
     counts; with
@@ -376,9 +376,10 @@ def splat_trail_slices(
     straight line between where it was and where it is and slice k the k-th of as many equal
     pieces of its path: :math:`\\sum_j (m_j / \\rho_{0,j}) W_{poly6}(d_j)`, d_j the distance
     from x_t to the piece particle j ran in the slice, into ``texel_slices[t, k - first_slice, f]``
-    per fluid f, and 1 into ``texel_ran_over`` of each texel it adds to. For a lone particle the largest over the slices is its kernel at its closest
-    pass, exactly; where many particles pass, the slices (at most TRAIL_SLICE_LENGTH h of path)
-    keep the sum near the fraction at any one instant.
+    per fluid f, and 1 into ``texel_ran_over`` of each texel it adds to. For a lone particle the
+    largest over the slices is its kernel at its closest pass, exactly; where many particles
+    pass, the slices (at most TRAIL_SLICE_LENGTH h of path) keep the sum near the fraction at
+    any one instant.
 
     Each particle visits the texels around its path over these slices once. A texel at distance
     c across the path from its foot, at a along it, is d = sqrt(c^2 + g^2) from slice k's piece
@@ -418,8 +419,9 @@ def splat_trail_slices(
                 if piece > 0.0:
                     # (clamped before the cast: a piece of almost no length reaches every slice)
                     half = wp.sqrt(radius_sq - across_sq)
-                    nearest = wp.max(nearest, int(wp.floor(wp.clamp((along - half) / piece, -1.0, float(slice_count)))))
-                    farthest = wp.min(farthest, int(wp.floor(wp.clamp((along + half) / piece, -1.0, float(slice_count)))))
+                    last = float(slice_count)
+                    nearest = wp.max(nearest, int(wp.floor(wp.clamp((along - half) / piece, -1.0, last))))
+                    farthest = wp.min(farthest, int(wp.floor(wp.clamp((along + half) / piece, -1.0, last))))
                 for k in range(nearest, farthest + 1):
                     gap = wp.max(0.0, wp.max(float(k) * piece - along, along - float(k + 1) * piece))
                     q = radius_sq - across_sq - gap * gap
@@ -610,7 +612,7 @@ def lay_stain(
     stain_passage: wp.array2d(dtype=float),
 ):
     """Stain of texel ``t``, linear RGB and alpha, after one slice of a trail
-    (:func:`splat_trail_slice`) in which it saw the fluid fraction ``fraction``: fluid passing over a texel lays its dye over the colour
+    (:func:`splat_trail_slices`) in which it saw the fluid fraction ``fraction``: fluid passing over a texel lays its dye over the colour
     the texel had, as far as it covers it, and alpha keeps its maximum. Each fluid f covers
     a_f = a phi_f / phi of the texel (a the slice's coverage, phi_f / phi the fluid's share) and
     lays only what it covers beyond the most it covered since the passage began, A_f
@@ -672,10 +674,10 @@ def take_trail_slices(
     steady, summed over the fluids, each fluid's in ``texel_slice_fluid`` with several) where it
     is more, the stain is laid (:func:`lay_stain`), and the slice's sums are cleared for the
     next (``texel_slice_fluid`` is the first slice's place, taken in already, cleared after the
-    last). A texel no running particle marked in these slices (``texel_ran_over`` 0) sees the steady particles'
-    fraction in each, and taking the same fraction again changes nothing (the trail and alpha
-    keep their maximum, each fluid lays only what it covers beyond the most it covered in the
-    passage), so it takes one."""
+    last). A texel no running particle marked in these slices (``texel_ran_over`` 0) sees the
+    steady particles' fraction in each, and taking the same fraction again changes nothing (the
+    trail and alpha keep their maximum, each fluid lays only what it covers beyond the most it
+    covered in the passage), so it takes one."""
     t = wp.tid()
     takes = int(1)
     if texel_ran_over[t] != wp.uint8(0):
@@ -1216,7 +1218,7 @@ class Baker:
 
         The trail is the most fluid a texel saw since the last frame: the largest fluid fraction
         over slices of the time between the frames (each particle on the straight line between
-        where it was and where it is, :func:`splat_trail_slice`), in which the longest path runs
+        where it was and where it is, :func:`splat_trail_slices`), in which the longest path runs
         at most TRAIL_SLICE_LENGTH h. The stain is laid slice by slice, in time order
         (:func:`lay_stain`). A sum of each particle's own closest pass over the whole frame
         instead counts every particle that passed in the frame, about phi (1 + run / h), and the
@@ -1284,15 +1286,13 @@ class Baker:
         """Takes one slice of the trail in which each texel saw ``fluid_fraction`` of each fluid
         (shape (K, fluids), in the baker's texel order) into the trail and the stain, as
         :meth:`gather` takes each slice it sweeps."""
-        first = self.texel_slices.numpy()
-        first[:, 0, :] = fluid_fraction.reshape(self.texel_count, -1)
-        self.texel_slices.assign(first)
+        self.texel_slices[:, 0, :].assign(fluid_fraction.reshape(self.texel_count, -1))
         self._take_trail_slices(1)
 
     def _take_trail_slices(self, count: int) -> None:
         wp.launch(take_trail_slices, dim=self.texel_count,
-                  inputs=[self.texel_slices, count, self.texel_ran_over, self.texel_steady, self.texel_steady_fluid, self.fluid_color,
-                          int(self.per_fluid), int(self.stain is not None)],
+                  inputs=[self.texel_slices, count, self.texel_ran_over, self.texel_steady, self.texel_steady_fluid,
+                          self.fluid_color, int(self.per_fluid), int(self.stain is not None)],
                   outputs=[self.texel_slice_fluid, self.texel_trail,
                            self.stain if self.stain is not None else self._no_stain,
                            self.stain_passage if self.stain_passage is not None else self.texel_slice_fluid],
