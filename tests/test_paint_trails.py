@@ -191,8 +191,8 @@ def slice_by_slice_trail(baker: Baker) -> None:
     """The sweep :meth:`Baker.gather` makes after its splat, evaluated here slice by slice: each
     slice's fluid fractions summed in float64 over the particles that ran (their pieces of path
     and volumes as the splat left them, the kernel at each texel's distance to the slice's
-    piece of path, k/S to (k + 1)/S of the way), each taken in by :meth:`Baker.take_trail_slice`
-    in time order."""
+    piece of path, k/S to (k + 1)/S of the way; on a plane every texel faces every particle),
+    each taken in by :meth:`Baker.take_trail_slice` in time order."""
     h = baker.radius
     x = baker.cells.arrays.texel_x.numpy().astype(np.float64)
     start = baker.trail_start.numpy().astype(np.float64)
