@@ -78,28 +78,17 @@ from flowtex.scene import Scene
 from flowtex.solvers.walk import smooth_normal
 from flowtex.state import Control, State
 from flowtex.surface import Surface, SurfaceArrays
-from flowtex.uv_maps import read_grey, sample_bilinear, uv_on_face
-
-
-@wp.struct
-class Wettability:
-    """The scene's wettability map on the device: grey levels in the bake UVs, or none (w = 1)."""
-
-    has_map: int
-    pixels: wp.array2d(dtype=float)
-    face_uv: wp.array2d(dtype=wp.vec2)
+from flowtex.uv_maps import device_map, FULLY_WETTABLE, map_bilinear, tile_images, UvMap
 
 
 @wp.func
-def wettability_at(wettability: Wettability, face: int, bary: wp.vec3):
-    """w at barycentrics ``bary`` of ``face``, bilinear in the map; 1 without a map."""
-    if wettability.has_map == 0:
-        return 1.0
-    return sample_bilinear(wettability.pixels, uv_on_face(wettability.face_uv, face, bary))
+def wettability_at(wettability: UvMap, face: int, bary: wp.vec3):
+    """w at barycentrics ``bary`` of ``face``, bilinear in its tile's image; 1 without one."""
+    return map_bilinear(wettability, face, bary)
 
 
 @wp.func
-def wettability_difference(surface: SurfaceArrays, wettability: Wettability, face: int, bary: wp.vec3, h: float):
+def wettability_difference(surface: SurfaceArrays, wettability: UvMap, face: int, bary: wp.vec3, h: float):
     """sum_k e_k [w(x + h/2 e_k) - w(x - h/2 e_k)] over an orthonormal pair e_k in the face's
     plane: the offsets move the barycentrics by face_bary_grad e_k, in the face's own UV chart."""
     corners = surface.faces[face]
@@ -112,8 +101,8 @@ def wettability_difference(surface: SurfaceArrays, wettability: Wettability, fac
         if k == 1:
             e = e2
         step = 0.5 * h * (grad * e)
-        ahead = sample_bilinear(wettability.pixels, uv_on_face(wettability.face_uv, face, bary + step))
-        behind = sample_bilinear(wettability.pixels, uv_on_face(wettability.face_uv, face, bary - step))
+        ahead = map_bilinear(wettability, face, bary + step)
+        behind = map_bilinear(wettability, face, bary - step)
         difference += (ahead - behind) * e
     return difference
 
@@ -121,7 +110,7 @@ def wettability_difference(surface: SurfaceArrays, wettability: Wettability, fac
 @wp.kernel
 def add_adhesion(
     surface: SurfaceArrays,
-    wettability: Wettability,
+    wettability: UvMap,
     particle_fluid: wp.array(dtype=wp.int32),
     fluid_adhesion: wp.array(dtype=float),
     h: float,
@@ -142,7 +131,7 @@ def add_adhesion(
     bary = particle_bary[i]
     dt = step_dt[0]
     drive = wp.vec3(0.0)
-    if wettability.has_map != 0:
+    if wettability.present != 0:
         drive = adhesion * wettability_difference(surface, wettability, face, bary, h)
     hold = adhesion * wettability_at(wettability, face, bary)
     n = smooth_normal(surface.face_corner_normal, face, bary)
@@ -164,20 +153,15 @@ def add_adhesion(
     particle_accel[i] = particle_accel[i] + drive + retention
 
 
-def wettability_map(surface: Surface, scene: Scene) -> tuple[Wettability, float]:
-    """The scene's wettability on the device, and its lowest value (1 without a map)."""
-    device = surface.device
-    data = Wettability()
+def wettability_map(surface: Surface, scene: Scene) -> tuple[UvMap, float]:
+    """The scene's wettability on the device (grey levels in the bake UVs, one image a UDIM tile,
+    or none: w = 1 everywhere), and its lowest value on the bake's tiles (1
+    without a map, and on a tile without an image)."""
     if scene.wettability is None:
-        data.has_map = 0
-        data.pixels = wp.ones((1, 1), dtype=float, device=device)
-        data.face_uv = wp.zeros((1, 3), dtype=wp.vec2, device=device)
-        return data, 1.0
-    pixels = read_grey(scene.wettability)
-    data.has_map = 1
-    data.pixels = wp.array(pixels, dtype=float, device=device)
-    data.face_uv = wp.array(surface.host_face_uvs.astype(np.float32), dtype=wp.vec2, device=device)
-    return data, float(pixels.min())
+        return device_map(None, surface, FULLY_WETTABLE), FULLY_WETTABLE
+    images = tile_images(scene.wettability, surface.udim)
+    lowest = min(FULLY_WETTABLE if image is None else float(image.min()) for image in images)
+    return device_map(images, surface, FULLY_WETTABLE), lowest
 
 
 def fluid_adhesions(scene: Scene, mpu: float) -> np.ndarray:
@@ -198,7 +182,7 @@ class Adhesion:
 
     surface: Surface
     particles: ParticleModel
-    wettability: Wettability
+    wettability: UvMap
     fluid_adhesion: wp.array
     name: str = "adhesion"
 

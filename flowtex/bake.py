@@ -33,6 +33,7 @@ from flowtex.surface import Surface
 from flowtex.texels import bake_texel_uvs, build_bake_texel_map
 from flowtex.udim import FIRST_TILE
 from flowtex.uv import uv_areas
+from flowtex.uv_maps import tile_notes
 
 LONG_BAKE_SECONDS = 180.0
 """A bake whose simulation is estimated to take longer than this [s] says so before it starts."""
@@ -298,6 +299,8 @@ def bake(
             mesh = load_mesh(mesh, udim=scene.udim_request())
         if scene.base_texture is not None:
             mesh = with_base_texture(mesh, scene.base_texture)
+        # a steering map's UDIM set with no file on the mesh's tiles stops the bake here
+        map_notes = tile_notes(scene, mesh.udim)
     device = resolve_device(device)
     check_memory(scene, len(mesh.faces), device, covered_fraction=uv_covered_fraction(bake_texel_uvs(mesh)),
                  tiles=mesh.tile_count)
@@ -316,14 +319,12 @@ def bake(
             notes("the base texture shows only in the composite map, which this bake does not write; "
                   "add composite to --maps")
         masks = [f.source for f in scene.fluids if f.source.kind == "mask"]
-        masks += [o for o in scene.obstacles if o.kind == "mask"]
-        if mesh.udim is not None and mesh.udim.tiles != (FIRST_TILE,) and notes:
-            if masks:
-                notes(f"{mesh.source.name}: a mask image spans the UV square of tile 1001 alone; on the other "
-                      "UDIM tiles it reads its nearest edge (use uv_rect, a sphere or a box there)")
-            if scene.absorbency is not None:
-                notes(f"{mesh.source.name}: the absorbency image spans the UV square of tile 1001 alone; on the "
-                      "other UDIM tiles it reads its nearest edge")
+        if mesh.udim is not None and mesh.udim.tiles != (FIRST_TILE,) and masks and notes:
+            notes(f"{mesh.source.name}: a mask source's image spans the UV square of tile 1001 alone; on the "
+                  "other UDIM tiles it reads its nearest edge (use uv_rect or a sphere there)")
+        for note in map_notes:
+            if notes:
+                notes(f"{mesh.source.name}: {note}")
         with wp.ScopedDevice(device):
             with phases("surface"):
                 surface = Surface.from_mesh(mesh, device=device)

@@ -38,12 +38,13 @@ import math
 import numpy as np
 import warp as wp
 
-from flowtex.adhesion import Wettability, wettability_at, wettability_map
+from flowtex.adhesion import wettability_at, wettability_map
 from flowtex.particles import ParticleModel
 from flowtex.scene import Scene
 from flowtex.solvers.walk import smooth_normal
 from flowtex.state import Control, State
 from flowtex.surface import SMOOTHING_ANGLE_DEGREES, Surface, SurfaceArrays, point_on_face
+from flowtex.uv_maps import UvMap
 
 ON_SURFACE = wp.constant(0)
 IN_FLIGHT = wp.constant(1)
@@ -71,7 +72,7 @@ def move_drips(
     mesh: wp.uint64,
     particle_fluid: wp.array(dtype=wp.int32),
     fluid_adhesion: wp.array(dtype=float),
-    wettability: Wettability,
+    wettability: UvMap,
     gravity: wp.array(dtype=wp.vec3),
     step_dt: wp.array(dtype=float),
     h: float,
@@ -199,7 +200,7 @@ class Drips:
     landed and lost particles over the run, on the device.
     """
 
-    def __init__(self, surface: Surface, particles: ParticleModel, adhesion: np.ndarray, wettability: Wettability):
+    def __init__(self, surface: Surface, particles: ParticleModel, adhesion: np.ndarray, wettability: UvMap):
         device = surface.device
         self.surface = surface
         self.particles = particles

@@ -21,7 +21,8 @@ thickness at the parcel's texel. Each texel remembers the parcel whose meniscus 
 ignores its own film, which its footprint still covers as it moves on, so a lone parcel lays
 t w_j ds every step and stops after exactly L_j = V_j / (t w_j).
 
-Absorption. Where the scene's ``absorbency`` image (UV, like the obstacle mask) has value
+Absorption. Where the scene's ``absorbency`` map (in the bake UVs, like an obstacle mask: one
+image, or one a UDIM tile, flowtex.uv_maps; a tile without an image is sealed) has value
 a in [0, 1] (white = porous), the film soaks in at the linear rate a r [m/s of film thickness],
 r the scene's ``absorption_rate``: dV = a r A_j dt. (Washburn's law, depth ~ sqrt(t), slows
 with time; a constant rate is its mean over a short contact and is documented as such.) The
@@ -59,13 +60,13 @@ import math
 
 import numpy as np
 import warp as wp
-from PIL import Image
 
 from flowtex.baker import coverage, srgba8, unit_to_8bit
 from flowtex.particles import ParticleModel
 from flowtex.scene import Scene
 from flowtex.state import Control, State
 from flowtex.surface import Surface
+from flowtex.uv_maps import map_nearest, SEALED, uv_map, UvMap
 
 ON_SURFACE = wp.constant(0)
 SETTLED = wp.constant(3)
@@ -88,7 +89,6 @@ wp.set_module_options({"enable_backward": False})
 class FilmArrays:
     """What the film kernel reads: see :class:`Film`."""
 
-    face_uv: wp.array2d(dtype=wp.vec2)
     # the faces' UVs in the bake image's square (UDIM tiles stacked) and each face's tile's first row
     face_texel_uv: wp.array2d(dtype=wp.vec2)
     face_first_row: wp.array(dtype=wp.int32)
@@ -102,10 +102,9 @@ class FilmArrays:
     fluid_width: wp.array(dtype=wp.float64)
     fluid_area: wp.array(dtype=wp.float64)
     fluid_drying_time: wp.array(dtype=wp.float64)
-    with_absorbency: int
     # 1 where the film keeps the phases itself (no drip pass writes the step's phases first)
     owns_phases: int
-    absorbency: wp.array2d(dtype=float)
+    absorbency: UvMap
     absorption_rate: wp.float64
 
 
@@ -167,8 +166,7 @@ def settle_film(
     fluid = particle_fluid[i]
     face = face_out[i]
     bary = bary_out[i]
-    # the absorbency's UV and the film's texel position, where the step ended
-    uv = bary[0] * film.face_uv[face, 0] + bary[1] * film.face_uv[face, 1] + bary[2] * film.face_uv[face, 2]
+    # the film's texel position, where the step ended
     at = (bary[0] * film.face_texel_uv[face, 0] + bary[1] * film.face_texel_uv[face, 1]
           + bary[2] * film.face_texel_uv[face, 2])
     texel = uv_texel(at, film.width, film.height)
@@ -199,9 +197,8 @@ def settle_film(
             bary_out[i] = bary
             x_out[i] = x_in[i] + part * (x_out[i] - x_in[i])
     soak = wp.float64(0.0)
-    if film.with_absorbency:
-        spot = uv_texel(uv, film.absorbency.shape[1], film.absorbency.shape[0])
-        porous = film.absorbency[spot[0], spot[1]]
+    if film.absorbency.present:
+        porous = map_nearest(film.absorbency, face, bary)
         soak = wp.min(wp.float64(porous) * film.absorption_rate * film.fluid_area[fluid] * dt, left)
         left = left - soak
     now = clock[0] + dt
@@ -288,16 +285,12 @@ class Film:
         per_uv = np.divide(surface.host_face_area, uv_area, out=np.zeros_like(uv_area), where=uv_area > 0.0)
         texel_area = per_uv * mpu**2 / scene.resolution**2
         data = FilmArrays()
-        # the absorbency image is read in the bake UVs (on UDIM tiles over tile 1001's square, as masks are)
-        data.face_uv = wp.array(uvs.astype(np.float32), dtype=wp.vec2, device=device)
         # the residue is kept in the bake image's texels: the UV square of an atlas (a face that
         # spills over its edge, as Spot's do, is clamped to it as the masks are), or each UDIM
         # tile's block of the stacked image, faces clamped to their own tile's rows
-        data.face_texel_uv = data.face_uv
-        face_block = np.zeros(len(uvs), dtype=np.int32)
-        if layout is not None:
-            data.face_texel_uv = wp.array(layout.stacked_uvs(uvs).astype(np.float32), dtype=wp.vec2, device=device)
-            face_block = layout.face_block.astype(np.int32)
+        texel_uvs = uvs if layout is None else layout.stacked_uvs(uvs)
+        data.face_texel_uv = wp.array(texel_uvs.astype(np.float32), dtype=wp.vec2, device=device)
+        face_block = np.zeros(len(uvs), dtype=np.int32) if layout is None else layout.face_block.astype(np.int32)
         data.face_first_row = wp.array(face_block * scene.resolution, dtype=wp.int32, device=device)
         data.tile_rows = scene.resolution
         # texels per simulation unit across a face: the image side over the length one UV unit spans
@@ -312,12 +305,8 @@ class Film:
         data.fluid_area = wp.array(area, dtype=wp.float64, device=device)
         data.fluid_drying_time = wp.array([f.drying_time or NEVER for f in scene.fluids], dtype=wp.float64,
                                           device=device)
-        data.with_absorbency = int(scene.absorbency is not None)
         data.owns_phases = 0
-        porous = np.zeros((1, 1), dtype=np.float32)
-        if scene.absorbency is not None:
-            porous = np.asarray(Image.open(scene.absorbency).convert("L"), dtype=np.float32) / 255.0
-        data.absorbency = wp.array(porous, dtype=float, device=device)
+        data.absorbency = uv_map(scene.absorbency, surface, SEALED)
         data.absorption_rate = scene.absorption_rate
         self.arrays = data
 

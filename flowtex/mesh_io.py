@@ -47,7 +47,7 @@ import trimesh
 from trimesh.visual.material import PBRMaterial, SimpleMaterial, color_image
 
 from flowtex.errors import FlowtexError
-from flowtex.udim import FIRST_TILE, TILE_TOKEN, UdimLayout, single_tile_layout, tile_files, udim_layout
+from flowtex.udim import FIRST_TILE, TILE_TOKEN, UdimLayout, read_tile_set, single_tile_layout, udim_layout
 from flowtex.uv import uv_areas, uv_islands, xatlas_unwrap
 
 MESH_FORMATS = {".obj": "OBJ", ".ply": "PLY", ".off": "OFF", ".stl": "STL", ".glb": "GLB", ".gltf": "GLTF"}
@@ -303,17 +303,8 @@ def with_base_texture(mesh: MeshData, path: str | os.PathLike) -> MeshData:
     if mesh.source_face_uvs is None:
         raise FlowtexError(f"{mesh.source.name} has no UVs of its own, so the base texture {path.name} has no "
                            "place on it; export the mesh with the UVs the texture was painted in")
-    texture = _read_tile_set(path) if TILE_TOKEN in path.name else _read_texture(path)
+    texture = read_tile_set(path, _read_texture) if TILE_TOKEN in path.name else _read_texture(path)
     return replace(mesh, materials=tuple(replace(m, base_texture=texture) for m in mesh.materials))
-
-
-def _read_tile_set(pattern: Path) -> dict[int, PIL.Image.Image]:
-    """The colour textures of the UDIM set named ``pattern`` (``albedo.<UDIM>.png``), by tile."""
-    files = tile_files(pattern)
-    if not files:
-        raise FlowtexError(f"{pattern}: no UDIM tiles of that name ({pattern.name.replace(TILE_TOKEN, '1001')}, ...); "
-                           "check the name and folder")
-    return {tile: _read_texture(file) for tile, file in files.items()}
 
 
 def _read_texture(path: Path) -> PIL.Image.Image:
@@ -673,7 +664,7 @@ def _convert_material(material: trimesh.visual.material.Material | None, fallbac
         base_color = (*(float(c) for c in rgb), 1.0)
         tile_set = material.kwargs.get(MTL_UDIM_KEY)
         # trimesh keeps a key's words; the line's file name is those words rejoined
-        texture = material.image if tile_set is None else _read_tile_set(folder / " ".join(tile_set))
+        texture = material.image if tile_set is None else read_tile_set(folder / " ".join(tile_set), _read_texture)
     else:
         return DEFAULT_MATERIAL
     if isinstance(texture, PIL.Image.Image):

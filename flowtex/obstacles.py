@@ -16,7 +16,7 @@ from PIL import Image
 from flowtex.scene import Obstacle
 from flowtex.state import State
 from flowtex.surface import Surface, point_on_face
-from flowtex.uv_maps import read_grey, texel_at, uv_on_face
+from flowtex.uv_maps import device_map, map_texel, NO_OBSTACLE, tile_images, UvMap
 
 # The mask is blurred over this many texels before its gradient gives the outline's normal.
 MASK_NORMAL_BLUR = 2
@@ -28,15 +28,9 @@ class ObstacleSet:
     sphere_radius: wp.array(dtype=float)
     box_lower: wp.array(dtype=wp.vec3)
     box_upper: wp.array(dtype=wp.vec3)
-    has_mask: int
-    mask: wp.array2d(dtype=float)
-    mask_gradient: wp.array2d(dtype=wp.vec2)
-    face_uv: wp.array2d(dtype=wp.vec2)
-
-
-@wp.func
-def mask_texel(obstacles: ObstacleSet, face: int, bary: wp.vec3):
-    return texel_at(obstacles.mask, uv_on_face(obstacles.face_uv, face, bary))
+    # the mask obstacles together, one image a UDIM tile, and its UV gradient per texel
+    mask: UvMap
+    mask_gradient: wp.array(dtype=wp.vec2)
 
 
 @wp.func
@@ -69,13 +63,14 @@ def solid_outward_normal(
                     normal = wp.vec3(0.0)
                     normal[axis] = 1.0
             return normal
-    if obstacles.has_mask:
-        texel = mask_texel(obstacles, face, bary)
-        if obstacles.mask[texel[0], texel[1]] >= 0.5:
-            # a UV-space gradient becomes a surface gradient through J G^-1
+    texel = map_texel(obstacles.mask, face, bary)
+    if texel >= 0:
+        if obstacles.mask.pixels[texel] >= 0.5:
+            # a UV-space gradient becomes a surface gradient through J G^-1 (a tile's UVs are
+            # the face's own, moved: the same Jacobian)
             j = face_jacobian[face]
             g = wp.transpose(j) * j
-            grad = j * (wp.inverse(g) * obstacles.mask_gradient[texel[0], texel[1]])
+            grad = j * (wp.inverse(g) * obstacles.mask_gradient[texel])
             if wp.length(grad) > 0.0:
                 return -wp.normalize(grad)
             return wp.vec3(0.0, 0.0, 1.0e-6)
@@ -176,20 +171,11 @@ class Obstacles:
         data.sphere_radius = wp.array(surface.simulation_lengths([o.radius for o in spheres]), dtype=float, device=device)
         data.box_lower = points([o.lower for o in boxes])
         data.box_upper = points([o.upper for o in boxes])
-        data.has_mask = int(bool(masks))
-        if masks:
-            solid = np.zeros((1, 1), dtype=np.float32)
-            for o in masks:
-                image = read_grey(o.image)
-                solid = image if solid.shape == (1, 1) else np.maximum(solid, np.asarray(
-                    Image.fromarray(image).resize(solid.shape[::-1]), dtype=np.float32))
-            data.mask = wp.array(solid, dtype=float, device=device)
-            data.mask_gradient = wp.array(_uv_gradient(solid), dtype=wp.vec2, device=device)
-            data.face_uv = wp.array(surface.host_face_uvs.astype(np.float32), dtype=wp.vec2, device=device)
-        else:
-            data.mask = wp.zeros((1, 1), dtype=float, device=device)
-            data.mask_gradient = wp.zeros((1, 1), dtype=wp.vec2, device=device)
-            data.face_uv = wp.zeros((1, 3), dtype=wp.vec2, device=device)
+        solid = _solid_per_tile([tile_images(o.image, surface.udim) for o in masks]) if masks else None
+        data.mask = device_map(solid, surface, NO_OBSTACLE)
+        gradient = np.zeros((1, 2), np.float32) if solid is None else np.concatenate(
+            [_uv_gradient(image).reshape(-1, 2) for image in solid if image is not None])
+        data.mask_gradient = wp.array(gradient, dtype=wp.vec2, device=device)
         return Obstacles(surface=surface, data=data)
 
     def enforce(self, state_before: State, state_after: State) -> None:
@@ -225,11 +211,29 @@ class Obstacles:
         return normal.numpy().astype(np.float64)
 
 
+def _solid_per_tile(masks: list[list[np.ndarray | None]]) -> list[np.ndarray | None]:
+    """Each tile's solid: the largest value of the masks' images there (each mask's
+    :func:`flowtex.uv_maps.tile_images`), at the largest of their sizes; None where no mask has
+    an image on the tile."""
+    solid = []
+    for images in zip(*masks):
+        present = [image for image in images if image is not None]
+        if not present:
+            solid.append(None)
+            continue
+        shape = tuple(max(image.shape[axis] for image in present) for axis in (0, 1))
+        solid.append(np.maximum.reduce([image if image.shape == shape else np.asarray(
+            Image.fromarray(image).resize(shape[::-1]), dtype=np.float32) for image in present]))
+    return solid
+
+
 def _uv_gradient(mask: np.ndarray) -> np.ndarray:
-    """d(mask)/d(u, v) of a blurred copy, per texel, shape (H, W, 2); rows run down, v up."""
+    """d(mask)/d(u, v) of a blurred copy, per texel, shape (H, W, 2); rows run down, v up. An
+    image one texel across (a single image's edge on another tile) is constant across it."""
     from scipy.ndimage import gaussian_filter
 
     smooth = gaussian_filter(mask, MASK_NORMAL_BLUR)
     height, width = mask.shape
-    d_row, d_col = np.gradient(smooth)
+    d_row = np.gradient(smooth, axis=0) if height > 1 else np.zeros_like(smooth)
+    d_col = np.gradient(smooth, axis=1) if width > 1 else np.zeros_like(smooth)
     return np.stack([d_col * width, -d_row * height], axis=-1).astype(np.float32)

@@ -209,7 +209,8 @@ class Obstacle:
         kind: "sphere" or "box" (3D regions in mesh units), or "mask" (white in a UV image).
         center, radius: Sphere.
         lower, upper: Corners of an axis-aligned box, lower below upper on every axis.
-        image: Greyscale mask in the bake UVs; white is solid.
+        image: Greyscale mask in the bake UVs; white is solid. ``name.<UDIM>.png`` names a UDIM
+            set, each face reading its own tile's image; a tile the set lacks has no obstacle.
     """
 
     kind: Literal["sphere", "box", "mask"] = _declare(Choice(OBSTACLE_KINDS), "sphere")
@@ -217,7 +218,7 @@ class Obstacle:
     radius: float | None = _declare(Maybe(Real(0.0, low_open=True)), None)
     lower: tuple[float, float, float] | None = _declare(Maybe(Numbers(3, "[x, y, z]")), None)
     upper: tuple[float, float, float] | None = _declare(Maybe(Numbers(3, "[x, y, z]")), None)
-    image: Path | None = _declare(Maybe(ImageFile()), None)
+    image: Path | None = _declare(Maybe(ImageFile(udim=True)), None)
 
     _NEEDS = {"sphere": ("center", "radius"), "box": ("lower", "upper"), "mask": ("image",)}
 
@@ -274,15 +275,17 @@ class Scene:
         wettability: A greyscale image in the bake UVs, like an obstacle mask: how wettable
             the substrate is at each texel, white 1 (fully) to black 0 (not at all). It scales
             every fluid's adhesion there and draws the fluid towards more wettable texels
-            (flowtex/adhesion.py); None is wettable everywhere. It needs a fluid with an
-            adhesion above 0.
+            (flowtex/adhesion.py); None is wettable everywhere. ``name.<UDIM>.png`` names a
+            UDIM set, each face reading its own tile's image; a tile the set lacks is fully
+            wettable. It needs a fluid with an adhesion above 0.
         base_texture: The asset's colour texture, in its own UVs, that the ``composite`` map
             lays the dye over, in place of every material's; ``name.<UDIM>.png`` names a UDIM
             set, each face reading its own tile's image; None takes the materials' own (an OBJ
             without a material file has none).
         absorbency: A greyscale image in the bake UVs, like an obstacle mask: white is porous,
             black sealed; the film soaks in at the value times ``absorption_rate`` (flowtex/film.py).
-            None, the default, soaks nothing in and builds no absorption.
+            ``name.<UDIM>.png`` names a UDIM set, each face reading its own tile's image; a tile
+            the set lacks is sealed. None, the default, soaks nothing in and builds no absorption.
         absorption_rate: How fast the film soaks in where ``absorbency`` is white [m/s of film
             thickness]; the default 1e-4 soaks a 1 mm film in within 10 s.
     """
@@ -311,9 +314,9 @@ class Scene:
     normal_convention: Literal["opengl", "directx"] = _declare(Choice(NORMAL_CONVENTIONS), "opengl")
     base_roughness: float = _declare(Real(0.0, 1.0), 0.5)
     base_texture: Path | None = _declare(Maybe(ImageFile(udim=True)), None)
-    wettability: Path | None = _declare(Maybe(ImageFile()), None)
+    wettability: Path | None = _declare(Maybe(ImageFile(udim=True)), None)
     udim: Literal["auto", "on", "off"] = _declare(Choice(UDIM_MODES), "auto")
-    absorbency: Path | None = _declare(Maybe(ImageFile()), None)
+    absorbency: Path | None = _declare(Maybe(ImageFile(udim=True)), None)
     absorption_rate: float = _declare(Real(0.0, 1.0e3), 1.0e-4)
 
     def udim_request(self) -> bool | None:

@@ -12,10 +12,14 @@ stay one array each; the writer cuts the image back into one file per tile.
 """
 
 import glob
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
+
+from flowtex.errors import FlowtexError
 
 FIRST_TILE = 1001
 TILES_PER_ROW = 10
@@ -36,11 +40,15 @@ class UdimLayout:
     face_block: np.ndarray
     """Each face's block (index into ``tiles``), shape (F,), int64."""
 
+    def tile_uvs(self, face_uvs: np.ndarray) -> np.ndarray:
+        """``face_uvs`` (F, 3, 2) within each face's own tile: its tile's corner moved to (0, 0)."""
+        origin = np.array([tile_origin(tile) for tile in self.tiles], np.float64)[self.face_block]
+        return face_uvs - origin[:, None, :]
+
     def stacked_uvs(self, face_uvs: np.ndarray) -> np.ndarray:
         """``face_uvs`` moved into the stacked image's UV square: each face's tile onto block
         ``k``, the top ``1 / T`` of the square for ``k = 0``, so texel rows follow the blocks."""
-        origin = np.array([tile_origin(tile) for tile in self.tiles], np.float64)[self.face_block]
-        local = face_uvs - origin[:, None, :]
+        local = self.tile_uvs(face_uvs)
         count = len(self.tiles)
         row_from_bottom = count - 1 - self.face_block
         return np.stack([local[..., 0], (local[..., 1] + row_from_bottom[:, None]) / count], axis=-1)
@@ -108,3 +116,20 @@ def tile_files(pattern: Path) -> dict[int, Path]:
         if number >= FIRST_TILE and path.is_file():
             found[number] = path
     return dict(sorted(found.items()))
+
+
+Read = TypeVar("Read")
+
+
+def read_tile_set(pattern: Path, read: Callable[[Path], Read], tiles: tuple[int, ...] | None = None) -> dict[int, Read]:
+    """Each file of the UDIM set named ``pattern`` (``albedo.<UDIM>.png``) read by ``read``, by
+    tile; only those of ``tiles`` when given (a tile the set has no file for is left out).
+
+    Raises:
+        FlowtexError: No file has that name.
+    """
+    files = tile_files(pattern)
+    if not files:
+        raise FlowtexError(f"{pattern}: no UDIM tiles of that name ({pattern.name.replace(TILE_TOKEN, '1001')}, ...); "
+                           "check the name and folder")
+    return {tile: read(file) for tile, file in files.items() if tiles is None or tile in tiles}

@@ -51,6 +51,7 @@ from flowtex.sph import (
 )
 from flowtex.state import State
 from flowtex.surface import Surface
+from flowtex.uv_maps import face_tile_uvs, tile_images
 
 WALL_MODES = ("slip", "no_slip")
 # Wall regions are cut into triangles this many to a smoothing length: the midpoint rule then
@@ -276,6 +277,7 @@ def _faces_obstacles_may_touch(surface: Surface, obstacles: list[Obstacle]) -> n
     center = corners.mean(axis=1)
     radius = np.linalg.norm(corners - center[:, None], axis=2).max(axis=1)
     lower, upper = corners.min(axis=1), corners.max(axis=1)
+    tile_uvs, face_tile = face_tile_uvs(surface)
     touched = np.zeros(len(faces), dtype=bool)
     for o in obstacles:
         if o.kind == "sphere":
@@ -285,16 +287,16 @@ def _faces_obstacles_may_touch(surface: Surface, obstacles: list[Obstacle]) -> n
             lo, hi = surface.simulation_lengths(o.lower), surface.simulation_lengths(o.upper)
             touched |= np.all((upper >= lo) & (lower <= hi), axis=1)
         else:
-            touched |= _mask_touches(o.image, surface.host_face_uvs[faces])
+            for tile, image in enumerate(tile_images(o.image, surface.udim)):
+                here = np.flatnonzero(face_tile[faces] == tile)
+                if image is not None and len(here):
+                    touched[here] |= _mask_touches(image >= 0.5, tile_uvs[faces[here]])
     return faces[touched]
 
 
-def _mask_touches(image, face_uvs: np.ndarray) -> np.ndarray:
-    """Whether each face's UV bounding box (F, 3, 2) holds a white texel of a mask, read from a
-    summed-area table of the mask."""
-    from PIL import Image
-
-    white = np.asarray(Image.open(image).convert("L"), dtype=np.float32) >= 127.5
+def _mask_touches(white: np.ndarray, face_uvs: np.ndarray) -> np.ndarray:
+    """Whether each face's UV bounding box (F, 3, 2, within its tile) holds a white texel of a
+    tile's mask ``white`` (H, W, bool), read from a summed-area table of the mask."""
     height, width = white.shape
     table = np.pad(white.cumsum(0).cumsum(1), ((1, 0), (1, 0)))
     u0, u1 = face_uvs[..., 0].min(axis=1), face_uvs[..., 0].max(axis=1)

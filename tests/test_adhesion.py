@@ -15,7 +15,7 @@ import pytest
 import warp as wp
 from PIL import Image
 
-from flowtex.adhesion import Wettability, wettability_at, wettability_difference
+from flowtex.adhesion import wettability_at, wettability_difference
 from flowtex.errors import FlowtexError
 from flowtex.particles import particles_at, seed_particles
 from flowtex.primitives import plane
@@ -23,6 +23,7 @@ from flowtex.scene import Fluid, Scene, Source
 from flowtex.scene_file import load_scene
 from flowtex.simulation import Simulation
 from flowtex.surface import Surface, SurfaceArrays
+from flowtex.uv_maps import UvMap
 from test_drips import ON_THE_SMALL_PLATE, two_plates
 
 G = 9.81
@@ -98,7 +99,7 @@ def test_a_sliding_particle_stops_after_v_squared_over_2a_and_never_turns_back()
 
 
 @wp.kernel
-def eval_wettability(surface: SurfaceArrays, wettability: Wettability, face: wp.array(dtype=wp.int32),
+def eval_wettability(surface: SurfaceArrays, wettability: UvMap, face: wp.array(dtype=wp.int32),
                      bary: wp.array(dtype=wp.vec3), h: float, w: wp.array(dtype=float),
                      difference: wp.array(dtype=wp.vec3)):
     i = wp.tid()

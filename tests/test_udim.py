@@ -203,14 +203,15 @@ def test_texels_of_all_tiles_add_up_to_the_surface_area(tmp_path):
     assert area.sum() / surface.host_face_area.sum() == pytest.approx(1.0, abs=0.03)
 
 
-def test_a_mask_or_absorbency_image_on_udim_tiles_is_noted(tmp_path):
+def test_a_single_mask_or_absorbency_image_on_udim_tiles_is_noted(tmp_path):
     mask = tmp_path / "mask.png"
     Image.fromarray(np.full((8, 8), 255, np.uint8)).save(mask)
     scene = dye_scene(frames=1, fluids=[Fluid(name="paint", source=Source(kind="mask", image=mask))], absorbency=mask)
     said = []
     bake(write_tiled_plane(tmp_path / "tiles.obj"), scene, out_dir=tmp_path / "out", device="cpu", notes=said.append)
-    assert any("a mask image spans the UV square of tile 1001 alone" in note for note in said)
-    assert any("the absorbency image spans the UV square of tile 1001 alone" in note for note in said)
+    assert any("a mask source's image spans the UV square of tile 1001 alone" in note for note in said)
+    assert any("the absorbency image spans the UV square of tile 1001 alone" in note and "mask.<UDIM>.png" in note
+               for note in said)
 
 
 def test_uvs_at_one_point_beyond_tile_1001_are_no_tiles(tmp_path):
