@@ -112,7 +112,8 @@ def tile_notes(scene, layout: UdimLayout | None) -> list[str]:
             files = _files_on_tiles(path, tiles, Path)
             missing = [str(tile) for tile in tiles if tile not in files]
             if missing:
-                notes.append(f"{key} {path.name} has no file for tile {', '.join(missing)}: read there as "
+                notes.append(f"{key} {path.name} has no file for tile{'s' * (len(missing) > 1)} {', '.join(missing)}: "
+                             f"read there as "
                              f"{neutral:g} ({meaning})")
         elif tiles != (FIRST_TILE,):
             notes.append(f"the {key} image spans the UV square of tile 1001 alone; on the other UDIM tiles it "

@@ -15,7 +15,7 @@ from flowtex.adhesion import wettability_map
 from flowtex.bake import bake
 from flowtex.cli import main
 from flowtex.errors import FlowtexError
-from flowtex.film import ABSORBED, parcel_areas
+from flowtex.film import ABSORBED, parcel_areas, RESIDUE
 from flowtex.mesh_io import load_mesh
 from flowtex.obstacles import Obstacles
 from flowtex.particles import seed_particles
@@ -93,6 +93,28 @@ def test_the_film_soaks_in_only_on_the_tile_whose_absorbency_is_white_and_the_ba
     np.testing.assert_allclose(loss[u > 1.2], scene.absorption_rate * parcel_areas(particles)[0] * elapsed, rtol=1e-9)
 
 
+def test_paint_over_boxtextureds_tiles_soaks_in_only_on_the_tiles_whose_absorbency_has_a_file(shared_meshes, tmp_path):
+    """BoxTextured's sides are tiles 1001..1006; the set has white files for 1001..1003 alone.
+    Paint poured over a top edge runs over several sides: where it runs on 1004..1006 (residue
+    there) nothing soaks in, and the balance holds."""
+    pattern = write_grey_set(tmp_path, "porous", {tile: np.full((16, 16), 255) for tile in (1001, 1002, 1003)})
+    mesh = load_mesh(shared_meshes / "BoxTextured.glb")
+    scene = Scene(fluids=[Fluid(name="paint", deposit_rate=2e-5, drying_time=1.2,
+                                source=Source(kind="sphere", center=(0.5, 0.5, 0.0), radius=0.45))],
+                  particle_count=800, fps=12.0, resolution=64, absorbency=pattern, absorption_rate=2e-3)
+    assert tile_notes(scene, mesh.udim) == ["absorbency porous.<UDIM>.png has no file for tiles 1004, 1005, 1006: "
+                                            "read there as 0 (sealed)"]
+    surface = Surface.from_mesh(mesh, device="cpu")
+    particles, state = seed_particles(surface, scene)
+    simulation = Simulation(surface, particles, state, scene)
+    for frame in range(2, 17):
+        simulation.advance_frame(frame)
+    texels = simulation.state.texel_film.numpy().reshape(6, 64 * 64, -1).sum(axis=1)  # blocks: 1001..1006
+    assert texels[0, ABSORBED] > 0.0
+    assert (texels[3:, RESIDUE] > 0.0).sum() >= 2 and (texels[3:, ABSORBED] == 0.0).all()
+    assert simulation.film.volume_balance(simulation.state)["relative_error"] < 1e-12
+
+
 def test_an_obstacle_mask_set_blocks_only_on_its_tiles_white(tmp_path):
     # tile 1001's image black (of another size), 1002's white, 1011 without a file
     pattern = write_grey_set(tmp_path, "tape", {1001: np.zeros((4, 4)), 1002: np.full((8, 8), 255)})
@@ -105,6 +127,16 @@ def test_an_obstacle_mask_set_blocks_only_on_its_tiles_white(tmp_path):
     np.testing.assert_array_equal(inside, surface.udim.face_block == 1)
     # the walls' outline search looks on tile 1002's faces alone
     assert set(surface.udim.face_block[_faces_obstacles_may_touch(surface, obstacles)]) == {1}
+    # fluid poured over every tile starts on 1001 and 1011 alone, and gravity towards 1002 (+x)
+    # runs none onto it in two frames (without the mask a few cross from 1001 by then)
+    scene = Scene(fluids=[Fluid(source=Source(kind="uv_rect", rect=(0.0, 0.0, 2.0, 2.0)))], obstacles=obstacles,
+                  particle_count=150, gravity=(9.81, 0.0, 0.0))
+    particles, state = seed_particles(surface, scene)
+    assert set(surface.udim.face_block[state.particle_face.numpy()]) == {0, 2}
+    simulation = Simulation(surface, particles, state, scene)
+    for frame in (2, 3):
+        simulation.advance_frame(frame)
+    assert 1 not in surface.udim.face_block[simulation.state.particle_face.numpy()]
 
 
 def test_a_single_mask_image_on_tiles_spans_tile_1001_and_other_tiles_read_its_nearest_edge(tmp_path):
