@@ -10,7 +10,8 @@ that cannot fit stops with a one-line message instead of running out of memory h
 
 The estimate is approximate: on the high side, within about 1.5 times the peak resident memory
 measured on the CPU (it assumes every texel is covered unless told the UV coverage). Small buffers
-(per fluid, per obstacle) and Warp's own memory (kernel modules, the CUDA context) are left out.
+(per fluid, per sphere or box obstacle) and Warp's own memory (kernel modules, the CUDA context)
+are left out.
 """
 
 from __future__ import annotations
@@ -168,8 +169,17 @@ RESIDUE_BLOCK_LENGTH = 0.125
 in smoothing lengths at most, each a sample of the residue's volume: eight or more samples over a
 kernel's radius integrate its gradient closely, for far fewer terms than one per texel."""
 
+STEERING_MAP_TEXEL_BYTES = 4
+"""A texel of a map that steers the fluid (an obstacle mask, the wettability, the absorbency) on
+the device: flowtex.uv_maps.UvMap's pixels, float32, of each image, every tile's of a UDIM set."""
+MASK_GRADIENT_BYTES = 8
+"""An obstacle mask's UV gradient beside each of its texels (wp.vec2, flowtex.obstacles)."""
+STEERING_MAP_FACE_BYTES = 3 * 8 + 4
+"""Per face of each steering map (the obstacle masks share one): its corner UVs within its tile
+(three wp.vec2) and its tile (int32)."""
+
 DEVICE_BUFFERS = ("particle_state", "solver_scratch", "texel_map", "texel_map_build", "baker_texels",
-                  "cell_sort", "frame_images", "field_maps", "surface", "film_texels")
+                  "cell_sort", "frame_images", "field_maps", "surface", "film_texels", "steering_maps")
 """The buffers on the compute device; the rest are on the host (the same memory on the CPU)."""
 
 CAUSES = {
@@ -177,6 +187,7 @@ CAUSES = {
     "seeding": "particles", "texel_map": "texels", "texel_map_build": "texels", "baker_texels": "texels",
     "baker_host": "texels", "cell_sort": "texels", "frame_images": "texels", "images": "texels",
     "field_maps": "field", "surface": "mesh", "film_texels": "texels", "film_host": "texels",
+    "steering_maps": "maps",
 }
 """Which input sets each buffer's size."""
 
@@ -185,6 +196,7 @@ REMEDY = {
     "texels": ("the texel maps", "lower --resolution (resolution) or write fewer --maps"),
     "field": ("the field maps", "lower --field-resolution (field_resolution)"),
     "mesh": ("the mesh", "simplify the mesh"),
+    "maps": ("the obstacle, wettability and absorbency images", "give those maps smaller images"),
 }
 
 TRANSIENT = ("seeding", "texel_map_build", "cell_sort")
@@ -209,7 +221,8 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
     Returns:
         Bytes per buffer group: ``particle_state``, ``solver_scratch``, ``particle_host``,
         ``texel_map``, ``baker_texels``, ``baker_host``, ``frame_images``, ``images``, ``field_maps``,
-        ``surface``, with a film ``film_texels`` and ``film_host``, and one of ``seeding``,
+        ``surface``, with a film ``film_texels`` and ``film_host``, with an obstacle mask, a
+        wettability or an absorbency map ``steering_maps``, and one of ``seeding``,
         ``texel_map_build``, ``cell_sort``.
         ``DEVICE_BUFFERS`` names those on the compute device; the rest are on the host.
     """
@@ -255,6 +268,9 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
         if "normal" in maps:
             lasting["film_texels"] += covered * FILM_SLOPE_TEXEL_BYTES + residue_blocks(scene, covered) * FILM_SLOPE_BLOCK_BYTES
         lasting["film_host"] = texels * FILM_TEXEL_BYTES
+    maps_bytes = steering_map_bytes(scene, face_count)
+    if maps_bytes:
+        lasting["steering_maps"] = maps_bytes
     scratch = {
         "seeding": min(SEED_CANDIDATES_PER_PARTICLE * particles, SEED_CANDIDATE_LIMIT) * SEED_CANDIDATE_BYTES,
         "texel_map_build": texels * TEXEL_MAP_BUILD_BYTES,
@@ -262,6 +278,34 @@ def estimate_bake_memory(scene: Scene, face_count: int, *, covered_fraction: flo
     }
     largest = max(scratch, key=scratch.get)
     return {**lasting, largest: scratch[largest]}
+
+
+def steering_map_bytes(scene: Scene, face_count: int) -> int:
+    """Device bytes of the maps that steer the fluid (flowtex.uv_maps.UvMap): each image's texels,
+    a UDIM set's every file (at least what the mesh's tiles hold of it), with an obstacle mask's
+    gradient beside them (the masks of several obstacles at most the sum of theirs), and each map's
+    UVs and tile per face; 0 for a scene without such maps. A single image's edges that the mesh's
+    other UDIM tiles read (a row or a column of it each, flowtex.uv_maps.edge_view) are left out."""
+    masks = [o.image for o in scene.obstacles if o.kind == "mask"]
+    others = [path for path in (scene.wettability, scene.absorbency) if path is not None]
+    return (sum(map(_image_texels, masks)) * (STEERING_MAP_TEXEL_BYTES + MASK_GRADIENT_BYTES)
+            + sum(map(_image_texels, others)) * STEERING_MAP_TEXEL_BYTES
+            + (bool(masks) + len(others)) * int(face_count) * STEERING_MAP_FACE_BYTES)
+
+
+def _image_texels(path) -> int:
+    """Texels of the image at ``path``, or of every file of the UDIM set it names (read from the
+    files' headers)."""
+    from PIL import Image
+
+    from flowtex.udim import TILE_TOKEN, tile_files
+
+    path = Path(path)
+    texels = 0
+    for file in tile_files(path).values() if TILE_TOKEN in path.name else [path]:
+        with Image.open(file) as image:
+            texels += image.width * image.height
+    return texels
 
 
 def residue_blocks(scene: Scene, covered: int) -> int:
@@ -392,6 +436,7 @@ def check_memory(scene: Scene, face_count: int, device=None, *, covered_fraction
             "texels": f"resolution {scene.resolution}{f' on {tiles} UDIM tiles' if tiles > 1 else ''} needs",
             "field": f"field resolution {field_resolution(scene, covered_fraction)} needs",
             "mesh": f"{face_count} faces need",
+            "maps": "the steering maps need",
         }[cause]
         what, remedy = REMEDY[cause]
         raise FlowtexError(

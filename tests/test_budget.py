@@ -8,6 +8,7 @@ import pytest
 import warp as wp
 
 from flowtex import budget
+from flowtex.errors import FlowtexError
 from flowtex.particles import seed_particles
 from flowtex.primitives import plane, uv_sphere
 from flowtex.scene import Fluid, Scene
@@ -158,3 +159,53 @@ def test_residue_blocks_estimate_is_the_bakers_count_within_a_fifth(count, resol
     baker = Baker(surface, particles, build_bake_texel_map(mesh, resolution, device="cpu"), scene, mesh)
     actual = len(baker.residue_blocks[1])
     assert budget.residue_blocks(scene, baker.texel_count) == pytest.approx(actual, rel=0.2)
+
+
+def test_the_steering_maps_allocate_what_the_budget_counts_for_every_tile_of_a_set(tmp_path):
+    # a plane on tiles 1001 and 1002; sets with a file a tile, of different sizes, and a tile 1003
+    # file the plane does not use (counted: the estimate does not know the mesh's tiles)
+    from PIL import Image
+
+    from flowtex.adhesion import wettability_map
+    from flowtex.film import Film
+    from flowtex.mesh_io import load_mesh
+    from flowtex.obstacles import Obstacles
+    from flowtex.scene import Obstacle
+    from test_udim import write_tiled_plane
+
+    sizes = {1001: (8, 8), 1002: (4, 16)}
+    for stem in ("tape", "wax", "porous"):
+        for tile, size in sizes.items():
+            Image.new("L", size[::-1], 100).save(tmp_path / f"{stem}.{tile}.png")  # below 0.5: no solid
+    mesh = load_mesh(write_tiled_plane(tmp_path / "tiles.obj", offsets=[(0, 0), (1, 0)]))
+    surface = Surface.from_mesh(mesh, device="cpu")
+    scene = Scene(fluids=[Fluid(adhesion=4.0)], obstacles=[Obstacle(kind="mask", image=tmp_path / "tape.<UDIM>.png")],
+                  wettability=tmp_path / "wax.<UDIM>.png", absorbency=tmp_path / "porous.<UDIM>.png", resolution=32,
+                  particle_count=100)
+    particles, _ = seed_particles(surface, scene)
+    obstacles = Obstacles.build(surface, scene.obstacles).data
+    allocated = (_array_bytes((obstacles.mask, obstacles.mask_gradient)) + _array_bytes((wettability_map(surface, scene)[0],))
+                 + _array_bytes((Film(surface, particles, scene).arrays.absorbency,)))
+    # per map: the tiles' starts and sizes, 12 bytes a tile, are too small to count
+    tile_tables = 3 * 12 * len(sizes)
+    assert allocated - tile_tables == budget.estimate_bake_memory(scene, len(mesh.faces), tiles=2)["steering_maps"]
+    Image.new("L", (32, 32), 0).save(tmp_path / "porous.1003.png")
+    grown = budget.estimate_bake_memory(scene, len(mesh.faces), tiles=2)["steering_maps"] - (allocated - tile_tables)
+    assert grown == 32 * 32 * budget.STEERING_MAP_TEXEL_BYTES
+    assert "steering_maps" not in budget.estimate_bake_memory(Scene(), len(mesh.faces))
+
+
+def test_steering_maps_too_large_for_the_host_name_their_images(tmp_path, monkeypatch):
+    from PIL import Image
+
+    for tile in (1001, 1002):
+        Image.new("L", (2048, 2048), 255).save(tmp_path / f"wax.{tile}.png")
+    scene = Scene(fluids=[Fluid(adhesion=4.0)], wettability=tmp_path / "wax.<UDIM>.png", resolution=32,
+                  particle_count=100)
+    estimate = budget.estimate_bake_memory(scene, 100, tiles=2)
+    assert estimate["steering_maps"] == 2 * 2048**2 * budget.STEERING_MAP_TEXEL_BYTES + 100 * budget.STEERING_MAP_FACE_BYTES
+    monkeypatch.setattr(budget, "host_available_memory", lambda: sum(estimate.values()) - 1)
+    with pytest.raises(FlowtexError, match=r"^the steering maps need about 32 MiB for the obstacle, wettability and "
+                                           r"absorbency images \(.* in all\) but the cpu has .* free; give those maps "
+                                           r"smaller images$"):
+        budget.check_memory(scene, 100, "cpu", tiles=2)
