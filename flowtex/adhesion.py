@@ -155,8 +155,8 @@ def add_adhesion(
 
 def wettability_map(surface: Surface, scene: Scene) -> tuple[UvMap, float]:
     """The scene's wettability on the device (grey levels in the bake UVs, one image a UDIM tile,
-    or none: w = 1 everywhere), and its lowest value on the bake's tiles (1
-    without a map, and on a tile without an image)."""
+    or none: w = 1 everywhere), and its lowest value on the bake's tiles (1 without a map, and
+    on a tile without an image)."""
     if scene.wettability is None:
         return device_map(None, surface, FULLY_WETTABLE), FULLY_WETTABLE
     images = tile_images(scene.wettability, surface.udim)
