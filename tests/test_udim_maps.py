@@ -186,3 +186,17 @@ def test_a_map_set_with_no_file_on_the_meshs_tiles_is_refused_before_the_bake(tm
         bake(write_tiled_plane(tmp_path / "tiles.obj"), dye_scene(absorbency=pattern), out_dir=tmp_path / "out",
              device="cpu")
     assert not (tmp_path / "out").exists()
+
+
+def test_a_scene_file_names_its_map_sets_relative_to_itself(tmp_path):
+    from flowtex.scene_file import load_scene
+
+    (tmp_path / "masks").mkdir()
+    for stem in ("tape", "wax", "porous"):
+        write_grey_set(tmp_path / "masks", stem, {1002: np.full((4, 4), 255)})
+    (tmp_path / "scene.toml").write_text(
+        'wettability = "masks/wax.<UDIM>.png"\nabsorbency = "masks/porous.<UDIM>.png"\n'
+        '[[fluids]]\nadhesion = 5.0\n[[obstacles]]\nkind = "mask"\nimage = "masks/tape.<UDIM>.png"\n')
+    scene = load_scene(tmp_path / "scene.toml")
+    assert (scene.wettability, scene.absorbency, scene.obstacles[0].image) == tuple(
+        tmp_path / "masks" / f"{stem}.<UDIM>.png" for stem in ("wax", "porous", "tape"))
