@@ -170,10 +170,13 @@ FILM_SLOPE_TEXEL_BYTES = 4 + 4 + 12
 texel's block, its area and its slope."""
 FILM_SLOPE_BLOCK_BYTES = 4 + 4 + 12 + 4 + 12
 """Per block of the residue's slope: its texel, and its volume and moment, now and as last laid."""
-RESIDUE_BLOCK_LENGTH = 0.125
+RESIDUE_BLOCK_LENGTH = 1.0 / 6.0
 """The side of the blocks of texels the normal map takes the residue's slope from (flowtex.baker),
-in smoothing lengths at most, each a sample of the residue's volume: eight or more samples over a
-kernel's radius integrate its gradient closely, for far fewer terms than one per texel."""
+in smoothing lengths at most, each a sample of the residue's volume and its first moment: six or
+more samples over a kernel's radius. Measured against one-texel blocks on paint_drips (spot,
+1024², h 12.2 texels; docs/PERFORMANCE.md, "Paint passes"): blocks of 2 texels (h/6) tilt the
+normals by 0.02-0.06 degrees rms (the residue's median tilt is 2.5-2.8 degrees), 1.6 at most,
+for a quarter of the terms; 3 texels (h/4) by 0.05-0.14 rms, 2.9 at most."""
 
 STEERING_MAP_TEXEL_BYTES = 4
 """A texel of a map that steers the fluid (an obstacle mask, the wettability, the absorbency) on
