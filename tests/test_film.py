@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from flowtex import budget
 from flowtex.baker import Baker
 from flowtex.images import linear_to_srgb8, srgb_to_linear
 from flowtex.film import SETTLED, parcel_areas, parcel_volumes, wet_albedo
@@ -213,6 +214,29 @@ def test_the_normal_map_tilts_by_the_slope_of_a_residue_ramp():
     kept = baker.bake(state)["normal"].copy()
     fresh = Baker(baker.surface, baker.particles, baker.texel_map, scene, mesh)
     np.testing.assert_allclose(kept, fresh.bake(state)["normal"], atol=1e-5)
+
+
+def test_the_residue_slope_in_blocks_tilts_the_normals_as_one_texel_blocks_do(monkeypatch):
+    """A residue in waves along U 24 texels long (1.4 smoothing lengths of 17 texels, 192 x 192):
+    the normal map from the blocks RESIDUE_BLOCK_LENGTH h wide (2 texels) tilts within 2% of the
+    tilt's rms of the map from one-texel blocks (measured 0.9%; 4-texel blocks, h/4, give 4.3%)."""
+    residue = lambda column: 2e-8 * (1.0 + np.sin(2.0 * np.pi * column / 24.0))
+
+    def normals(block_length):
+        monkeypatch.setattr("flowtex.baker.RESIDUE_BLOCK_LENGTH", block_length)
+        baker, state, _, _ = settled_plane(residue, size=192, maps=("thickness", "normal"))
+        normal = baker.bake(state)["normal"].astype(np.float64) * 2.0 - 1.0
+        texel = np.median(np.sqrt(baker.texel_area))
+        return normal / np.linalg.norm(normal, axis=-1, keepdims=True), baker.radius / texel
+
+    blocks, radius = normals(budget.RESIDUE_BLOCK_LENGTH)
+    texels, _ = normals(1e-6)
+    assert int(budget.RESIDUE_BLOCK_LENGTH * radius) >= 2, "the blocks must span several texels to test them"
+    inner = (slice(int(radius) + 2, -int(radius) - 2),) * 2
+    error = np.degrees(np.arccos(np.clip((blocks * texels).sum(-1), -1.0, 1.0)))[inner]
+    tilt = np.degrees(np.arccos(np.clip(texels[..., 2], -1.0, 1.0)))[inner]
+    assert np.sqrt(np.mean(tilt**2)) > 1.0, "waves steep enough to test"
+    assert np.sqrt(np.mean(error**2)) < 0.02 * np.sqrt(np.mean(tilt**2))
 
 
 def test_residue_where_no_trail_was_recorded_has_the_colour_of_the_fluid_that_left_it():
