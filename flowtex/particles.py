@@ -181,6 +181,9 @@ def seed_particles(surface: Surface, scene: Scene, *, poisson: bool = True) -> t
         taken.commit(points[order][keep])
         chosen = order[keep]
         if len(chosen) == 0:
+            if solids is not None:
+                raise FlowtexError(f"scene: fluids[{i}].source has no room for particles outside the obstacles; "
+                                   "move or enlarge it, or clear the obstacles where it pours")
             raise FlowtexError(f"scene: fluids[{i}].source has no room for particles; move or enlarge it")
         faces.append(face[chosen])
         barys.append(bary[chosen])
@@ -465,6 +468,9 @@ class PoissonDisk:
         and rules out those near the ones it took. That is what taking them one by one in the
         same order gives, in a few dozen rounds rather than a loop over every point.
         """
+        if len(points) == 0:
+            # no candidate at all (a source wholly under an obstacle): the caller says so
+            return np.zeros(0, dtype=np.int64)
         previous = np.concatenate(self.accepted) if self.accepted else np.zeros((0, 3))
         eligible = np.ones(len(points), dtype=bool)
         if len(previous) and self.min_distance > 0.0:

@@ -109,6 +109,22 @@ def test_missing_scene_file_exits_2(tmp_path, capsys):
     assert "none.toml: scene file not found" in capsys.readouterr().err
 
 
+def test_a_source_wholly_under_an_obstacle_exits_2_in_one_line(tmp_path, capsys):
+    # an obstacle mask white over the whole UV square leaves the source no candidate at all
+    # (it raised an IndexError from the Poisson-disk sampler)
+    from PIL import Image
+
+    mesh = tmp_path / "box.obj"
+    mesh.write_text(BOX)
+    Image.new("L", (16, 16), 255).save(tmp_path / "everywhere.png")
+    scene = tmp_path / "scene.toml"
+    scene.write_text('frames = 2\n\n[[obstacles]]\nkind = "mask"\nimage = "everywhere.png"\n')
+    assert main(["bake", str(mesh), "--scene", str(scene), "-o", str(tmp_path / "out"), *FAST, "-q"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line == ("flowtex: error: scene: fluids[0].source has no room for particles outside the obstacles; "
+                    "move or enlarge it, or clear the obstacles where it pours")
+
+
 def test_output_folder_blocked_by_a_file_exits_2(tmp_path, capsys):
     mesh = tmp_path / "box.obj"
     mesh.write_text(BOX)
