@@ -170,6 +170,16 @@ def settled_plane(residue_per_texel, fluid_per_texel=None, colors=((0.8, 0.5, 0.
     return baker, state, scene, mesh
 
 
+def running_plane(scene: Scene):
+    """``scene`` poured on a plane, with a baker at the scene's resolution that has baked the
+    first frame: (simulation, baker)."""
+    simulation, particles, mesh = simulate(scene, 0)
+    texel_map = build_bake_texel_map(mesh, scene.resolution, device="cpu")
+    baker = Baker(simulation.surface, particles, texel_map, scene, mesh)
+    baker.bake(simulation.state)
+    return simulation, baker
+
+
 def settled_bake(residue_per_texel, fluid_per_texel=None, colors=((0.8, 0.5, 0.3),)):
     """The images of :func:`settled_plane` at 32 x 32, and its baker."""
     baker, state, _, _ = settled_plane(residue_per_texel, fluid_per_texel, colors)
@@ -259,12 +269,7 @@ def test_wet_residue_is_darker_and_wet_until_the_fluid_dries():
     scene = Scene(fluids=[Fluid(name="paint", color=(0.8, 0.5, 0.3), deposit_rate=3e-5, drying_time=0.3,
                                 source=TOP_BAND)],
                   particle_count=120, fps=12.0, resolution=64, maps=("stain", "wetness"))
-    mesh = plane(size=1.0, divisions=8)
-    surface = Surface.from_mesh(mesh, device="cpu")
-    particles, state = seed_particles(surface, scene)
-    simulation = Simulation(surface, particles, state, scene)
-    baker = Baker(surface, particles, build_bake_texel_map(mesh, 64, device="cpu"), scene, mesh)
-    baker.bake(simulation.state)
+    simulation, baker = running_plane(scene)
     simulation.advance_frame(2)
     wet = {k: v.copy() for k, v in baker.bake(simulation.state).items()}
     simulation.advance_frame(3)
@@ -319,12 +324,7 @@ def test_paint_running_over_a_half_porous_plane_stains_the_porous_half_deeper(tm
     scene = Scene(fluids=[Fluid(name="paint", color=color, deposit_rate=3e-5, drying_time=0.3, source=TOP_BAND)],
                   particle_count=120, fps=12.0, resolution=64, maps=("stain",), absorbency=half_white(tmp_path),
                   absorption_rate=1e-3)
-    mesh = plane(size=1.0, divisions=8)
-    surface = Surface.from_mesh(mesh, device="cpu")
-    particles, state = seed_particles(surface, scene)
-    simulation = Simulation(surface, particles, state, scene)
-    baker = Baker(surface, particles, build_bake_texel_map(mesh, 64, device="cpu"), scene, mesh)
-    baker.bake(simulation.state)
+    simulation, baker = running_plane(scene)
     for frame in range(2, 6):  # to 0.33 s: dried
         simulation.advance_frame(frame)
     stain = baker.bake(simulation.state)["stain"]
@@ -348,12 +348,7 @@ def test_the_colour_map_shows_the_wet_film_a_running_paint_leaves_without_holes(
     scene = Scene(fluids=[Fluid(name="paint", color=(0.8, 0.5, 0.3), deposit_rate=3e-5, drying_time=10.0,
                                 source=TOP_BAND)],
                   particle_count=150, fps=24.0, resolution=64, maps=("color", "stain", "composite"))
-    mesh = plane(size=1.0, divisions=8)
-    surface = Surface.from_mesh(mesh, device="cpu")
-    particles, state = seed_particles(surface, scene)
-    simulation = Simulation(surface, particles, state, scene)
-    baker = Baker(surface, particles, build_bake_texel_map(mesh, 64, device="cpu"), scene, mesh)
-    baker.bake(simulation.state)
+    simulation, baker = running_plane(scene)
     for frame in range(2, 12):
         simulation.advance_frame(frame)
         images = baker.bake(simulation.state)
